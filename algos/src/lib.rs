@@ -1,0 +1,7 @@
+//! Environment-agnostic learners and planners for coopmerge.
+//!
+//! This crate never imports the simulator. Today it holds the evaluation statistics that every
+//! experiment reports (Wilson intervals for rates, Student-t intervals for means); the learner
+//! zoo (VecEnv and Learner traits, Q-networks, replay, DQN/DRQN, MCTS-DPW) builds on it.
+
+pub mod stats;

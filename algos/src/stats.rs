@@ -1,0 +1,110 @@
+//! Confidence intervals for evaluation metrics: Wilson score intervals for rates (collisions,
+//! time-outs) and normal/Student-t intervals for means (steps), as reported beside the paper's
+//! table (spec section 11.4).
+
+/// Two-sided 95 % standard-normal quantile.
+pub const Z95: f64 = 1.959_963_984_540_054;
+
+/// Wilson score interval for `successes` out of `n` trials at normal quantile `z`.
+///
+/// Returns `(low, high)` as fractions in [0, 1]. With `n == 0` the interval is the whole
+/// [0, 1], since nothing is known.
+pub fn wilson_interval(successes: u64, n: u64, z: f64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let n_f = n as f64;
+    let p = successes as f64 / n_f;
+    let z2 = z * z;
+    let denom = 1.0 + z2 / n_f;
+    let centre = (p + z2 / (2.0 * n_f)) / denom;
+    let half = z * ((p * (1.0 - p) / n_f + z2 / (4.0 * n_f * n_f)).sqrt()) / denom;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// Mean, sample standard deviation and 95 % interval half-width of a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeanInterval {
+    pub mean: f64,
+    pub std: f64,
+    /// half-width of the 95 % interval of the mean (Student t with n - 1 degrees of freedom)
+    pub half_width: f64,
+    pub n: usize,
+}
+
+/// Two-sided 95 % Student-t quantile for `dof` degrees of freedom (exact table up to 30,
+/// then the normal quantile with a first-order correction).
+pub fn t95(dof: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match dof {
+        0 => f64::INFINITY,
+        d if d <= 30 => TABLE[d - 1],
+        d => Z95 + (Z95.powi(3) + Z95) / (4.0 * d as f64),
+    }
+}
+
+/// Mean with a 95 % Student-t interval. An empty sample gives NaN mean and an infinite width;
+/// one value gives a zero standard deviation and an infinite width.
+pub fn mean_interval(values: &[f64]) -> MeanInterval {
+    let n = values.len();
+    if n == 0 {
+        return MeanInterval {
+            mean: f64::NAN,
+            std: f64::NAN,
+            half_width: f64::INFINITY,
+            n,
+        };
+    }
+    let mean = values.iter().sum::<f64>() / n as f64;
+    if n == 1 {
+        return MeanInterval {
+            mean,
+            std: 0.0,
+            half_width: f64::INFINITY,
+            n,
+        };
+    }
+    let var = values.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1) as f64;
+    let std = var.sqrt();
+    MeanInterval {
+        mean,
+        std,
+        half_width: t95(n - 1) * std / (n as f64).sqrt(),
+        n,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_matches_textbook_example() {
+        // 20 successes in 100 trials: Wilson 95 % interval is [0.1333, 0.2888].
+        let (lo, hi) = wilson_interval(20, 100, Z95);
+        assert!((lo - 0.1333).abs() < 1e-4, "{lo}");
+        assert!((hi - 0.2888).abs() < 1e-4, "{hi}");
+    }
+
+    #[test]
+    fn wilson_zero_successes_has_positive_upper_bound() {
+        let (lo, hi) = wilson_interval(0, 1000, Z95);
+        assert_eq!(lo, 0.0);
+        assert!(hi > 0.003 && hi < 0.004, "{hi}");
+        assert_eq!(wilson_interval(0, 0, Z95), (0.0, 1.0));
+    }
+
+    #[test]
+    fn mean_interval_of_known_sample() {
+        let m = mean_interval(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m.mean, 2.5);
+        assert!((m.std - 1.290_994_448_7).abs() < 1e-9);
+        assert!((m.half_width - 3.182 * m.std / 2.0).abs() < 1e-12);
+        assert!(mean_interval(&[]).mean.is_nan());
+        assert!(mean_interval(&[7.0]).half_width.is_infinite());
+    }
+}

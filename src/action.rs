@@ -1,0 +1,68 @@
+//! The ego's 7 actions (spec 3.1): jerk steps on the previous acceleration, a hard brake and a
+//! release, clamped to the ego's limits [-4, 3.5] m/s² (spec 2.4).
+
+/// Number of discrete actions.
+pub const N_ACTIONS: usize = 7;
+/// Ego acceleration floor, m/s² (`max_deceleration`); also the observation's normaliser.
+pub const EGO_MAX_DECELERATION: f64 = -4.0;
+/// Ego acceleration ceiling, m/s².
+pub const EGO_MAX_ACCELERATION: f64 = 3.5;
+
+/// Actions are numbered 1..=7 as in the reference; index = action - 1.
+pub const ACTION_NAMES: [&str; N_ACTIONS] = [
+    "hard-brake",
+    "jerk-1.0",
+    "jerk-0.5",
+    "keep",
+    "jerk+0.5",
+    "jerk+1.0",
+    "release",
+];
+
+/// Change of acceleration per decision of actions 2..=6, m/s² (indexed by action - 2).
+const JERKS: [f64; 5] = [-1.0, -0.5, 0.0, 0.5, 1.0];
+
+/// The "keep acceleration" action.
+pub const KEEP: u8 = 4;
+
+/// `true` for an action number in 1..=7.
+#[inline]
+pub fn is_valid(action: u8) -> bool {
+    (1..=N_ACTIONS as u8).contains(&action)
+}
+
+/// New ego acceleration from the previous one (spec 3.1). `action` must be in 1..=7.
+#[inline]
+pub fn action_map(previous: f64, action: u8) -> f64 {
+    match action {
+        1 => EGO_MAX_DECELERATION,
+        7 => 0.0,
+        a => {
+            let x = previous + JERKS[(a - 2) as usize];
+            if x > EGO_MAX_ACCELERATION {
+                EGO_MAX_ACCELERATION
+            } else if x < EGO_MAX_DECELERATION {
+                EGO_MAX_DECELERATION
+            } else {
+                x
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn action_map_conformance_spec_12_4_1() {
+        assert_eq!(action_map(3.0, 6), 3.5);
+        assert_eq!(action_map(3.0, 5), 3.5);
+        assert_eq!(action_map(3.0, 1), -4.0);
+        assert_eq!(action_map(3.0, 7), 0.0);
+        assert_eq!(action_map(3.0, 2), 2.0);
+        assert_eq!(action_map(-3.8, 2), -4.0);
+        assert_eq!(action_map(1.25, KEEP), 1.25);
+        assert_eq!(action_map(0.0, 3), -0.5);
+    }
+}

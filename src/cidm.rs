@@ -1,0 +1,242 @@
+//! Main-lane drivers: the IDM (spec 5.1), leader selection with the ring rule (5.2) and the
+//! cooperative C-IDM yielding rule (5.3, 5.4). Scalar reference; `simd.rs` holds the f64x4 twin,
+//! and the two agree bit for bit because both use the same IEEE operations in the same order.
+
+use crate::config::NegativeGap;
+use crate::geometry::{CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, RING_LENGTH};
+
+/// minimum gap s₀, m
+pub const MIN_GAP: f64 = 2.0;
+/// time headway T, s
+pub const TIME_HEADWAY: f64 = 1.5;
+/// maximum acceleration a_max, m/s²
+pub const MAX_ACCELERATION: f64 = 2.0;
+/// comfortable deceleration b, m/s²
+pub const COMFORTABLE_DECELERATION: f64 = 2.0;
+/// braking clamp d_max, m/s²
+pub const MAX_DECELERATION: f64 = 2.0;
+/// 2·√(a_max·b), the denominator of the dynamic term of s*; exactly 4 for these parameters
+pub const DYNAMIC_DENOMINATOR: f64 = 4.0;
+/// The merging vehicle is considered once its ramp s is at least this, m (`fov`, spec 5.3 step 2)
+pub const MERGE_GATE: f64 = 20.0;
+
+/// Clamp an IDM output to [-d_max, a_max]. NaN (s* = 0 with g = 0, where the reference asserts)
+/// brakes at -d_max instead of poisoning the state.
+#[inline]
+pub fn clamp_acceleration(a: f64) -> f64 {
+    if a > MAX_ACCELERATION {
+        MAX_ACCELERATION
+    } else if a >= -MAX_DECELERATION {
+        a
+    } else {
+        -MAX_DECELERATION
+    }
+}
+
+/// IDM acceleration of a car at speed `v` behind a leader at `v_oth` with bumper headway `g`
+/// (exponent δ = 4), clamped (spec 5.1).
+#[inline]
+pub fn idm_acceleration(
+    v: f64,
+    v_oth: f64,
+    g: f64,
+    desired_speed: f64,
+    negative_gap: NegativeGap,
+) -> f64 {
+    if negative_gap == NegativeGap::Brake && g < 0.0 {
+        return -MAX_DECELERATION;
+    }
+    let dv = v_oth - v;
+    let s_star = MIN_GAP + v * TIME_HEADWAY - v * dv / DYNAMIC_DENOMINATOR;
+    let ratio = if desired_speed > 0.0 {
+        v / desired_speed
+    } else {
+        1.0
+    };
+    let r2 = ratio * ratio;
+    let q = s_star / g;
+    clamp_acceleration(MAX_ACCELERATION * (1.0 - r2 * r2 - q * q))
+}
+
+/// The ego as the main-lane drivers see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EgoView {
+    /// no ego in the scene (burn-in)
+    Absent,
+    /// on the ramp at ramp arc length `s` with speed `v`: a merging vehicle, never a leader
+    Merge { s: f64, v: f64 },
+    /// on the main lane: an ordinary leader candidate, first in scene order
+    Main { s: f64, v: f64 },
+}
+
+/// Accelerations of every main-lane car from the pre-step scene (spec 2.2 step 4, 5.2, 5.3).
+///
+/// `s`, `v`, `cooperation` and `desired_speed` hold the cars in id order; `out[k]` receives
+/// car k's acceleration.
+pub fn cidm_accelerations(
+    ego: EgoView,
+    s: &[f64],
+    v: &[f64],
+    cooperation: &[f64],
+    desired_speed: &[f64],
+    negative_gap: NegativeGap,
+    out: &mut [f64],
+) {
+    let n = s.len();
+    debug_assert!(
+        v.len() == n && cooperation.len() == n && desired_speed.len() == n && out.len() >= n
+    );
+    // Ring rule (spec 5.2): the main-lane vehicle with the smallest s, first in scene order.
+    let (mut ring_s, mut ring_v) = match ego {
+        EgoView::Main { s, v } => (s, v),
+        _ => (f64::INFINITY, 0.0),
+    };
+    for k in 0..n {
+        if s[k] < ring_s {
+            ring_s = s[k];
+            ring_v = v[k];
+        }
+    }
+    // The merging vehicle, considered only from ramp s >= 20 m (spec 5.3 steps 1-2).
+    let merging = match ego {
+        EgoView::Merge { s, v } if s >= MERGE_GATE => {
+            Some((s, v, (CIDM_MERGE_LANE_LENGTH - s) / v))
+        }
+        _ => None,
+    };
+    for i in 0..n {
+        let s_i = s[i];
+        // Leader: nearest main-lane vehicle with s_j >= s_i; ties go to the first in scene order.
+        let mut best_d = f64::INFINITY;
+        let mut best_v = 0.0;
+        if let EgoView::Main { s: s_e, v: v_e } = ego {
+            let d = s_e - s_i;
+            if d >= 0.0 && d < best_d {
+                best_d = d;
+                best_v = v_e;
+            }
+        }
+        // Branch-free scans on both sides of car i (the comparison outcome is unpredictable).
+        for (&s_j, &v_j) in s[..i]
+            .iter()
+            .zip(&v[..i])
+            .chain(s[i + 1..].iter().zip(&v[i + 1..]))
+        {
+            let d = s_j - s_i;
+            let better = (d >= 0.0) & (d < best_d);
+            best_d = if better { d } else { best_d };
+            best_v = if better { v_j } else { best_v };
+        }
+        let (g, v_oth) = if best_d < f64::INFINITY {
+            (best_d - CAR_LENGTH, best_v)
+        } else {
+            // Front-most car: centre-to-centre headway over the 150 m ring.
+            (RING_LENGTH - s_i + ring_s, ring_v)
+        };
+        let a_idm = idm_acceleration(v[i], v_oth, g, desired_speed[i], negative_gap);
+        out[i] = match merging {
+            Some((s_b, v_b, ttm_b)) => cidm_merge(
+                a_idm,
+                s_i,
+                v[i],
+                cooperation[i],
+                desired_speed[i],
+                s_b,
+                v_b,
+                ttm_b,
+                negative_gap,
+            ),
+            None => a_idm,
+        };
+    }
+}
+
+/// The yielding decision of spec 5.3 steps 3-5 for one car, given its IDM acceleration and the
+/// merging vehicle's ramp s, speed and time to merge.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn cidm_merge(
+    a_idm: f64,
+    s_i: f64,
+    v_i: f64,
+    cooperation: f64,
+    desired_speed: f64,
+    s_b: f64,
+    v_b: f64,
+    ttm_b: f64,
+    negative_gap: NegativeGap,
+) -> f64 {
+    let ttm_a = (MAIN_LANE_LENGTH - s_i) / v_i;
+    // IEEE semantics: NaN compares false everywhere; d/0 is +inf (spec 5.3 notes).
+    let ignore = ttm_a < 0.0 || ttm_a < ttm_b || ttm_b == f64::INFINITY;
+    if !ignore && ttm_b < cooperation * ttm_a {
+        let g_m = MAIN_LANE_LENGTH + (s_b - CIDM_MERGE_LANE_LENGTH) - s_i - CAR_LENGTH;
+        let a_merge = idm_acceleration(v_i, v_b, g_m, desired_speed, negative_gap);
+        if a_merge < a_idm {
+            a_merge
+        } else {
+            a_idm
+        }
+    } else {
+        a_idm
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn idm_table_spec_5_1() {
+        let f = NegativeGap::Formula;
+        let b = NegativeGap::Brake;
+        assert!(close(
+            idm_acceleration(5.0, 5.0, 10.0, 5.0, f),
+            -1.805,
+            1e-12
+        ));
+        assert!(close(
+            idm_acceleration(5.0, 5.0, 20.0, 5.0, f),
+            -0.45125,
+            1e-12
+        ));
+        assert!(close(
+            idm_acceleration(4.9, 4.9, 150.0, 5.0, f),
+            0.147493,
+            1e-6
+        ));
+        assert_eq!(idm_acceleration(5.0, 0.0, 5.0, 5.0, f), -2.0);
+        assert_eq!(idm_acceleration(5.0, 5.0, -1.0, 5.0, f), -2.0);
+        assert_eq!(idm_acceleration(5.0, 5.0, -1.0, 5.0, b), -2.0);
+        assert_eq!(idm_acceleration(0.0, 0.0, -4.0, 5.0, f), 1.5);
+        assert_eq!(idm_acceleration(0.0, 0.0, -4.0, 5.0, b), -2.0);
+        assert_eq!(idm_acceleration(0.0, 5.0, -2.0, 5.0, f), 0.0);
+        assert_eq!(idm_acceleration(0.0, 5.0, -2.0, 5.0, b), -2.0);
+    }
+
+    #[test]
+    fn zero_headway_brakes_at_the_clamp() {
+        assert_eq!(
+            idm_acceleration(3.0, 3.0, 0.0, 5.0, NegativeGap::Formula),
+            -2.0
+        );
+        // v = 1, v_oth = 15 gives s* = 2 + 1.5 - 14/4 = 0 exactly; with g = 0 the ratio is NaN,
+        // where the reference asserts. We brake at the clamp instead.
+        assert_eq!(
+            idm_acceleration(1.0, 15.0, 0.0, 5.0, NegativeGap::Formula),
+            -2.0
+        );
+    }
+
+    #[test]
+    fn zero_desired_speed_uses_ratio_one() {
+        // ratio 1: a = 2(1 - 1 - (s*/g)²)
+        let a = idm_acceleration(3.0, 3.0, 100.0, 0.0, NegativeGap::Formula);
+        let s_star: f64 = 2.0 + 4.5;
+        assert!(close(a, 2.0 * (-(s_star / 100.0).powi(2)), 1e-12));
+    }
+}

@@ -1,0 +1,142 @@
+//! `coopmerge bench env`: env-steps per second of either engine, random actions, autoreset on.
+
+use super::ScenarioArgs;
+use anyhow::Result;
+use clap::{Args, Subcommand};
+use coopmerge::action::N_ACTIONS;
+use coopmerge::par::Par;
+use coopmerge::rng::{stream, Domain};
+use coopmerge::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
+use rand::RngExt;
+use serde::Serialize;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchWhat,
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Vectorized env throughput (random actions, same-step autoreset with burn-in)
+    Env(EnvBench),
+}
+
+#[derive(Args)]
+struct EnvBench {
+    /// engine to measure
+    #[arg(long, value_enum, default_value_t = Engine::Batch)]
+    engine: Engine,
+    /// number of parallel envs
+    #[arg(long, default_value_t = 4096)]
+    envs: usize,
+    /// vector steps to time (each is `envs` env steps), after a warm-up of steps / 10
+    #[arg(long, default_value_t = 500)]
+    steps: usize,
+    /// worker threads
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// print one JSON object
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct EnvReport {
+    engine: &'static str,
+    envs: usize,
+    steps: usize,
+    threads: usize,
+    min_cars: usize,
+    max_cars: usize,
+    env_steps: u64,
+    seconds: f64,
+    env_steps_per_s: f64,
+    /// env_steps_per_s x (1 + mean main-lane cars per env at the end of the run)
+    vehicle_steps_per_s: f64,
+    mean_cars: f64,
+    episodes_finished: u64,
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    match a.what {
+        BenchWhat::Env(b) => env(b),
+    }
+}
+
+fn env(b: EnvBench) -> Result<()> {
+    anyhow::ensure!(
+        b.envs > 0 && b.steps > 0 && b.threads > 0,
+        "--envs, --steps and --threads must be at least 1"
+    );
+    let cfg = b.scenario.resolve()?;
+    let mut env = VecEnv::new(
+        cfg.clone(),
+        b.envs,
+        b.engine,
+        Autoreset::SameStep,
+        Par::threads(b.threads),
+    )?;
+    let mut out = StepBatch::new(b.envs);
+    env.reset(0, &mut out)?;
+    // A ring of pre-drawn random action vectors keeps action sampling out of the timing.
+    let mut rng = stream(0, 0, Domain::Policy);
+    let table: Vec<Vec<u8>> = (0..64)
+        .map(|_| {
+            (0..b.envs)
+                .map(|_| rng.random_range(1..=N_ACTIONS as u8))
+                .collect()
+        })
+        .collect();
+    for k in 0..(b.steps / 10).max(1) {
+        env.step(&table[k % table.len()], &mut out)?;
+    }
+    let mut episodes = 0u64;
+    let start = Instant::now();
+    for k in 0..b.steps {
+        env.step(&table[k % table.len()], &mut out)?;
+        episodes += out.has_final_obs.iter().filter(|&&x| x).count() as u64;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let env_steps = (b.envs * b.steps) as u64;
+    let mean_cars = (0..b.envs)
+        .map(|i| env.scenario(i).n_cars as f64)
+        .sum::<f64>()
+        / b.envs as f64;
+    let sps = env_steps as f64 / seconds;
+    let r = EnvReport {
+        engine: match b.engine {
+            Engine::Scalar => "scalar",
+            Engine::Batch => "batch",
+        },
+        envs: b.envs,
+        steps: b.steps,
+        threads: b.threads,
+        min_cars: cfg.min_cars,
+        max_cars: cfg.max_cars,
+        env_steps,
+        seconds,
+        env_steps_per_s: sps,
+        vehicle_steps_per_s: sps * (1.0 + mean_cars),
+        mean_cars,
+        episodes_finished: episodes,
+    };
+    if b.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "{} engine, {} envs x {} steps, {} thread(s): {:.3} M env-steps/s, {:.1} M vehicle-steps/s ({} episodes)",
+            r.engine,
+            r.envs,
+            r.steps,
+            r.threads,
+            sps / 1e6,
+            r.vehicle_steps_per_s / 1e6,
+            episodes
+        );
+    }
+    Ok(())
+}

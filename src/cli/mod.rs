@@ -1,0 +1,66 @@
+//! Command-line interface (clap): `rollout`, `eval`, `bench`.
+
+mod bench;
+mod eval;
+mod progress;
+mod rollout;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+use coopmerge::config::{ScenarioConfig, Traffic};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "coopmerge",
+    version,
+    about = "Cooperation-aware merging in dense traffic: simulator, evaluation, benchmarks"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the scalar engine from a scene file and print each step
+    Rollout(rollout::RolloutArgs),
+    /// Evaluate a policy on seeded episodes (collisions %, steps, time-outs % with 95 % intervals)
+    Eval(eval::EvalArgs),
+    /// Measure throughput
+    Bench(bench::BenchArgs),
+}
+
+/// Scenario options shared by subcommands.
+#[derive(Args, Clone)]
+pub struct ScenarioArgs {
+    /// scenario config file (TOML; unknown keys are rejected); defaults are the spec's values
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// main-lane traffic preset (sets min_cars and max_cars; overrides the config file)
+    #[arg(long, value_enum)]
+    pub traffic: Option<Traffic>,
+}
+
+impl ScenarioArgs {
+    pub fn resolve(&self) -> Result<ScenarioConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => ScenarioConfig::load(p)?,
+            None => ScenarioConfig::default(),
+        };
+        if let Some(t) = self.traffic {
+            cfg.set_traffic(t);
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+pub fn run() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Rollout(a) => rollout::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Bench(a) => bench::run(a),
+    }
+}

@@ -1,0 +1,70 @@
+//! Progress display: an indicatif bar on a terminal, plain log lines on stderr otherwise.
+
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+pub struct Progress {
+    bar: Option<ProgressBar>,
+    total: usize,
+    label: String,
+    start: Instant,
+    last_logged: AtomicUsize,
+}
+
+impl Progress {
+    /// `quiet` hides everything (machine-readable runs keep stdout clean either way).
+    pub fn new(label: &str, total: usize, quiet: bool) -> Self {
+        let bar = if !quiet && std::io::stderr().is_terminal() {
+            let b = ProgressBar::new(total as u64);
+            b.set_style(
+                ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} {per_sec} ETA {eta}")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            );
+            b.set_prefix(label.to_string());
+            Some(b)
+        } else {
+            None
+        };
+        let last = if quiet { usize::MAX } else { 0 };
+        Progress {
+            bar,
+            total,
+            label: label.to_string(),
+            start: Instant::now(),
+            last_logged: AtomicUsize::new(last),
+        }
+    }
+
+    pub fn set(&self, done: usize) {
+        if let Some(b) = &self.bar {
+            b.set_position(done as u64);
+            return;
+        }
+        // Plain lines at every 10 %.
+        let tenth = (self.total / 10).max(1);
+        let last = self.last_logged.load(Ordering::Relaxed);
+        if last != usize::MAX
+            && done >= last + tenth
+            && self
+                .last_logged
+                .compare_exchange(last, done, Ordering::Relaxed, Ordering::Relaxed)
+                .is_ok()
+        {
+            eprintln!(
+                "{}: {done}/{} ({:.1} s)",
+                self.label,
+                self.total,
+                self.start.elapsed().as_secs_f64()
+            );
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}

@@ -1,0 +1,182 @@
+//! `coopmerge rollout`: step the scalar engine from a scene file and print every step.
+
+use super::ScenarioArgs;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use coopmerge::action::{is_valid, KEEP, N_ACTIONS};
+use coopmerge::eval::BaselinePolicy;
+use coopmerge::geometry::Lane;
+use coopmerge::observation::OBS_DIM;
+use coopmerge::rng::{stream, Domain};
+use coopmerge::scenario::Scenario;
+use coopmerge::scene::SceneFile;
+use rand::RngExt;
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct RolloutArgs {
+    /// scene file (JSON): {"ego":{"lane":"merge","s":35.0,"v":5.0,"a":0.0}, "cars":[...], "observe_cooperation":false}
+    #[arg(long)]
+    scene: PathBuf,
+    /// comma-separated actions in 1..=7, applied in order (the rollout stops when they run out)
+    #[arg(
+        long,
+        value_delimiter = ',',
+        conflicts_with = "policy",
+        required_unless_present = "policy"
+    )]
+    actions: Option<Vec<u8>>,
+    /// built-in policy instead of an action list
+    #[arg(long, value_enum)]
+    policy: Option<BaselinePolicy>,
+    /// stop after this many steps (the episode itself is truncated at the config's time limit)
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// seed of the random policy's action stream
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// one JSON object per line
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct EgoOut {
+    lane: Lane,
+    s: f64,
+    v: f64,
+    a: f64,
+}
+
+#[derive(Serialize)]
+struct CarOut {
+    id: usize,
+    s: f64,
+    v: f64,
+    a: f64,
+}
+
+#[derive(Serialize)]
+struct Line {
+    step: u32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    action: Option<u8>,
+    ego: EgoOut,
+    cars: Vec<CarOut>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reward: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    terminated: Option<bool>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    truncated: Option<bool>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    collision: Option<bool>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    goal: Option<bool>,
+    obs: [f32; OBS_DIM],
+}
+
+fn state_line(sc: &Scenario, oc: bool, step: u32) -> Line {
+    let mut obs = [0.0f32; OBS_DIM];
+    sc.observe(oc, &mut obs);
+    Line {
+        step,
+        action: None,
+        ego: EgoOut {
+            lane: sc.ego.lane,
+            s: sc.ego.s,
+            v: sc.ego.v,
+            a: sc.ego.a,
+        },
+        cars: (0..sc.n_cars)
+            .map(|k| CarOut {
+                id: k + 2,
+                s: sc.car_s[k],
+                v: sc.car_v[k],
+                a: sc.car_a[k],
+            })
+            .collect(),
+        reward: None,
+        terminated: None,
+        truncated: None,
+        collision: None,
+        goal: None,
+        obs,
+    }
+}
+
+fn print_line(l: &Line, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(l)?);
+    } else {
+        let lane = match l.ego.lane {
+            Lane::Merge => "merge",
+            Lane::Main => "main",
+        };
+        let act = l
+            .action
+            .map(|a| a.to_string())
+            .unwrap_or_else(|| "-".into());
+        let flags = match (l.terminated, l.truncated, l.collision, l.goal) {
+            (_, _, Some(true), _) => "collision",
+            (_, _, _, Some(true)) => "goal",
+            (_, Some(true), _, _) => "time-out",
+            _ => "",
+        };
+        println!(
+            "step {:>3}  action {act:>2}  ego {lane:<5} s {:>8.3} v {:>6.3} a {:>5.2}  reward {:>4}  {flags}",
+            l.step,
+            l.ego.s,
+            l.ego.v,
+            l.ego.a,
+            l.reward.map(|r| r.to_string()).unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
+pub fn run(a: RolloutArgs) -> Result<()> {
+    let scene = SceneFile::load(&a.scene)?;
+    let mut cfg = a.scenario.resolve()?;
+    cfg.observe_cooperation = scene.observe_cooperation;
+    if let Some(list) = &a.actions {
+        if let Some((i, bad)) = list.iter().enumerate().find(|(_, &x)| !is_valid(x)) {
+            bail!(
+                "--actions: entry {} is {bad}; actions are 1..={N_ACTIONS}",
+                i + 1
+            );
+        }
+    }
+    let mut sc = scene.to_scenario();
+    let oc = cfg.observe_cooperation;
+    print_line(&state_line(&sc, oc, 0), a.json)?;
+    let mut rng = stream(a.seed, 0, Domain::Policy);
+    let max_steps = a.max_steps.unwrap_or(cfg.time_limit);
+    for k in 0..max_steps {
+        let action = match (&a.actions, a.policy) {
+            (Some(list), _) => match list.get(k as usize) {
+                Some(&x) => x,
+                None => break,
+            },
+            (None, Some(BaselinePolicy::Keep)) => KEEP,
+            (None, Some(BaselinePolicy::Random)) => rng.random_range(1..=N_ACTIONS as u8),
+            (None, None) => bail!("give --actions or --policy"),
+        };
+        let o = sc.step(action, &cfg);
+        let mut line = state_line(&sc, oc, sc.t);
+        line.action = Some(action);
+        line.reward = Some(o.reward);
+        line.terminated = Some(o.terminated);
+        line.truncated = Some(o.truncated);
+        line.collision = Some(o.collision);
+        line.goal = Some(o.goal);
+        print_line(&line, a.json).context("writing the rollout")?;
+        if o.terminated || o.truncated {
+            break;
+        }
+    }
+    Ok(())
+}

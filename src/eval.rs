@@ -1,0 +1,151 @@
+//! Evaluation of a policy over seeded episodes with the paper's metrics (spec 11.4): collision
+//! (the episode ended in a collision), time-out (n_steps >= the time limit), mean steps over all
+//! episodes, with Wilson intervals for rates and t intervals for means. Episode e starts from
+//! stream (seed, e), so the result is the same for any thread count.
+
+use crate::action::{KEEP, N_ACTIONS};
+use crate::config::ScenarioConfig;
+use crate::par::Par;
+use crate::rng::{stream, Domain};
+use crate::scenario::Scenario;
+use coopmerge_algos::stats::{mean_interval, wilson_interval, Z95};
+use rand::RngExt;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Built-in baseline policies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BaselinePolicy {
+    /// always action 4 (keep the current acceleration)
+    Keep,
+    /// uniform over the 7 actions
+    Random,
+}
+
+/// One finished episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeStats {
+    pub steps: u32,
+    pub collision: bool,
+    pub goal: bool,
+    pub timeout: bool,
+    pub ret: f64,
+}
+
+/// Run one episode of `policy` from `sc`, using `rng` for random actions.
+pub fn run_episode(
+    mut sc: Scenario,
+    cfg: &ScenarioConfig,
+    policy: BaselinePolicy,
+    rng: &mut crate::rng::Rng,
+) -> EpisodeStats {
+    let mut ret = 0.0;
+    loop {
+        let action = match policy {
+            BaselinePolicy::Keep => KEEP,
+            BaselinePolicy::Random => rng.random_range(1..=N_ACTIONS as u8),
+        };
+        let o = sc.step(action, cfg);
+        ret += o.reward;
+        if o.terminated || o.truncated {
+            return EpisodeStats {
+                steps: sc.t,
+                collision: o.collision,
+                goal: o.goal,
+                timeout: sc.t >= cfg.time_limit,
+                ret,
+            };
+        }
+    }
+}
+
+/// Aggregated metrics in percent, with 95 % intervals.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalSummary {
+    pub episodes: usize,
+    pub collision_pct: f64,
+    pub avg_steps: f64,
+    pub timeout_pct: f64,
+    pub avg_steps_success: f64,
+    pub success_pct: f64,
+    pub avg_return: f64,
+    pub collision_pct_ci95: [f64; 2],
+    pub timeout_pct_ci95: [f64; 2],
+    pub success_pct_ci95: [f64; 2],
+    pub avg_steps_ci95: [f64; 2],
+    pub avg_steps_success_ci95: [f64; 2],
+}
+
+fn pct_interval(k: usize, n: usize) -> [f64; 2] {
+    let (lo, hi) = wilson_interval(k as u64, n as u64, Z95);
+    [100.0 * lo, 100.0 * hi]
+}
+
+fn mean_ci(values: &[f64]) -> (f64, [f64; 2]) {
+    let m = mean_interval(values);
+    (m.mean, [m.mean - m.half_width, m.mean + m.half_width])
+}
+
+/// Summarise finished episodes (in episode order).
+pub fn summarise(eps: &[EpisodeStats]) -> EvalSummary {
+    let n = eps.len();
+    let collisions = eps.iter().filter(|e| e.collision).count();
+    let timeouts = eps.iter().filter(|e| e.timeout).count();
+    let goals = eps.iter().filter(|e| e.goal).count();
+    let steps: Vec<f64> = eps.iter().map(|e| e.steps as f64).collect();
+    let steps_success: Vec<f64> = eps
+        .iter()
+        .filter(|e| e.goal)
+        .map(|e| e.steps as f64)
+        .collect();
+    let (avg_steps, avg_steps_ci95) = mean_ci(&steps);
+    let (avg_steps_success, avg_steps_success_ci95) = mean_ci(&steps_success);
+    let pct = |k: usize| {
+        if n == 0 {
+            f64::NAN
+        } else {
+            100.0 * k as f64 / n as f64
+        }
+    };
+    EvalSummary {
+        episodes: n,
+        collision_pct: pct(collisions),
+        avg_steps,
+        timeout_pct: pct(timeouts),
+        avg_steps_success,
+        success_pct: pct(goals),
+        avg_return: eps.iter().map(|e| e.ret).sum::<f64>() / n.max(1) as f64,
+        collision_pct_ci95: pct_interval(collisions, n),
+        timeout_pct_ci95: pct_interval(timeouts, n),
+        success_pct_ci95: pct_interval(goals, n),
+        avg_steps_ci95,
+        avg_steps_success_ci95,
+    }
+}
+
+/// Evaluate a baseline on episodes `0..episodes` of `seed`, in parallel; `progress` is called
+/// with the number of finished episodes from time to time (from any thread).
+pub fn evaluate_baseline(
+    cfg: &ScenarioConfig,
+    policy: BaselinePolicy,
+    episodes: usize,
+    seed: u64,
+    par: Par,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Vec<EpisodeStats> {
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let one = |e: usize| {
+        let sc = Scenario::sample(cfg, &mut stream(seed, e as u64, Domain::Scenario));
+        let stats = run_episode(sc, cfg, policy, &mut stream(seed, e as u64, Domain::Policy));
+        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        if k % 64 == 0 || k == episodes {
+            progress(k);
+        }
+        stats
+    };
+    match par.pool() {
+        Some(pool) => pool.install(|| (0..episodes).into_par_iter().map(one).collect()),
+        None => (0..episodes).map(one).collect(),
+    }
+}

@@ -1,0 +1,25 @@
+//! coopmerge: a high-throughput vectorized simulator of the merge scenario of Bouton et al.,
+//! "Cooperation-Aware Reinforcement Learning for Merging in Dense Traffic" (ITSC 2019), as
+//! specified in `shared/spec/merge-scenario.md`.
+//!
+//! - [`scenario`]: the scalar f64 reference engine (one scenario; the oracle).
+//! - [`batch`]: the structure-of-arrays SIMD engine over thousands of scenarios.
+//! - [`vecenv`]: the Gymnasium-style vectorized environment over either engine.
+
+pub mod action;
+pub mod batch;
+pub mod cidm;
+pub mod collision;
+pub mod config;
+pub mod eval;
+pub mod geometry;
+pub mod observation;
+pub mod par;
+pub mod rng;
+pub mod scenario;
+pub mod scene;
+pub mod simd;
+pub mod vecenv;
+
+pub use config::{ScenarioConfig, Traffic};
+pub use scenario::{Scenario, StepOutcome};

@@ -1,0 +1,139 @@
+//! The 15-value observation (spec 6.1, 6.2): the ego's distance to the merge point, speed and
+//! acceleration, then distance, speed and cooperation level of four main-lane neighbours (front,
+//! fore_main, rear_main, merge) found with centre distances and the orthogonal projection;
+//! absent neighbours read -3 (cooperation 0). Also the ego part of the inverse mapping (6.3).
+
+use crate::geometry::{
+    dist_to_merge, orthogonal_projection, Lane, MAIN_LANE_LENGTH, MAIN_LANE_VMAX, MERGE_LANE_LENGTH,
+};
+
+/// Length of the observation vector.
+pub const OBS_DIM: usize = 15;
+/// Raw value of an absent neighbour's distance and speed.
+pub const ABSENT: f64 = -3.0;
+/// Divisors of the normalisation (spec 6.2): the ego acceleration is divided by -4, so its sign flips.
+pub const NORMALISERS: [f64; OBS_DIM] = [
+    MAIN_LANE_LENGTH,
+    MAIN_LANE_VMAX,
+    -4.0, //
+    MAIN_LANE_LENGTH,
+    MAIN_LANE_VMAX,
+    1.0, //
+    MAIN_LANE_LENGTH,
+    MAIN_LANE_VMAX,
+    1.0, //
+    MAIN_LANE_LENGTH,
+    MAIN_LANE_VMAX,
+    1.0, //
+    MAIN_LANE_LENGTH,
+    MAIN_LANE_VMAX,
+    1.0,
+];
+
+/// Neighbour roles in layout order; role r occupies raw slots 3 + 3r .. 3 + 3r + 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Front = 0,
+    ForeMain = 1,
+    RearMain = 2,
+    Merge = 3,
+}
+
+/// Nearest car with s >= base (centre distance); ties go to the lowest index.
+#[inline]
+pub fn nearest_fore(base: f64, s: &[f64]) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64)> = None;
+    let mut best_d = f64::INFINITY;
+    for (k, &sk) in s.iter().enumerate() {
+        let d = sk - base;
+        if d >= 0.0 && d < best_d {
+            best_d = d;
+            best = Some((k, d));
+        }
+    }
+    best
+}
+
+/// Nearest car with s <= base (centre distance); ties go to the lowest index.
+#[inline]
+pub fn nearest_rear(base: f64, s: &[f64]) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64)> = None;
+    let mut best_d = f64::INFINITY;
+    for (k, &sk) in s.iter().enumerate() {
+        let d = base - sk;
+        if d >= 0.0 && d < best_d {
+            best_d = d;
+            best = Some((k, d));
+        }
+    }
+    best
+}
+
+/// The four neighbours (car index and centre distance) in layout order (spec 6.1).
+pub fn neighbours(ego_lane: Lane, ego_s: f64, s: &[f64]) -> [Option<(usize, f64)>; 4] {
+    let (near_base, proj_base) = match ego_lane {
+        Lane::Merge => (MAIN_LANE_LENGTH, orthogonal_projection(Lane::Merge, ego_s)),
+        Lane::Main => (ego_s, ego_s),
+    };
+    [
+        nearest_fore(near_base, s),
+        nearest_fore(proj_base, s),
+        nearest_rear(proj_base, s),
+        nearest_rear(near_base, s),
+    ]
+}
+
+/// Raw (un-normalised) features. Cooperation slots hold the true level when
+/// `observe_cooperation`, 0 otherwise.
+#[allow(clippy::too_many_arguments)]
+pub fn features_raw(
+    ego_lane: Lane,
+    ego_s: f64,
+    ego_v: f64,
+    ego_a: f64,
+    s: &[f64],
+    v: &[f64],
+    cooperation: &[f64],
+    observe_cooperation: bool,
+) -> [f64; OBS_DIM] {
+    let mut f = [ABSENT; OBS_DIM];
+    f[0] = dist_to_merge(ego_lane, ego_s);
+    f[1] = ego_v;
+    f[2] = ego_a;
+    for (r, nb) in neighbours(ego_lane, ego_s, s).into_iter().enumerate() {
+        let base = 3 + 3 * r;
+        match nb {
+            Some((k, d)) => {
+                f[base] = d;
+                f[base + 1] = v[k];
+                f[base + 2] = if observe_cooperation {
+                    cooperation[k]
+                } else {
+                    0.0
+                };
+            }
+            None => f[base + 2] = 0.0,
+        }
+    }
+    f
+}
+
+/// Normalise raw features into the network input (spec 6.2).
+#[inline]
+pub fn normalise(raw: &[f64; OBS_DIM], out: &mut [f32]) {
+    for k in 0..OBS_DIM {
+        out[k] = (raw[k] / NORMALISERS[k]) as f32;
+    }
+}
+
+/// The ego part of the inverse mapping (spec 6.3): lane and arc length from a normalised
+/// observation. d < 0 decodes to the ramp at s = L_R + d, else to the main lane at 100 + d.
+pub fn decode_ego(obs: &[f64]) -> (Lane, f64, f64) {
+    let d = obs[0] * NORMALISERS[0];
+    let v = obs[1] * NORMALISERS[1];
+    if d < 0.0 {
+        (Lane::Merge, MERGE_LANE_LENGTH + d, v)
+    } else {
+        (Lane::Main, MAIN_LANE_LENGTH + d, v)
+    }
+}

@@ -1,0 +1,61 @@
+//! Random streams. Every environment (and every evaluation episode) owns one `Xoshiro256PlusPlus`
+//! stream derived from (seed, index, domain) by one documented rule, so results never depend on
+//! the batch size, the thread count or the order in which environments are stepped.
+//!
+//! Rule: `Xoshiro256PlusPlus::seed_from_u64(splitmix64(splitmix64(seed ^ domain) ^ index))`,
+//! where `splitmix64` is Vigna's finaliser and `domain` separates the uses of one seed (the
+//! scenario stream, the random-action stream of baseline policies). There is no global RNG and
+//! no clock seeding anywhere in coopmerge.
+
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// The RNG type of every stream.
+pub type Rng = Xoshiro256PlusPlus;
+
+/// What a stream is used for; streams of different domains are independent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u64)]
+pub enum Domain {
+    /// initial states and burn-in of a scenario
+    Scenario = 0x5CE4_A510,
+    /// actions of the built-in random policy
+    Policy = 0x9011_C1E5,
+}
+
+/// SplitMix64 finaliser (Vigna), a bijection on u64 with good avalanche.
+#[inline]
+pub fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The 64-bit seed of stream `index` of `domain` under `seed`.
+#[inline]
+pub fn stream_seed(seed: u64, index: u64, domain: Domain) -> u64 {
+    splitmix64(splitmix64(seed ^ domain as u64) ^ index)
+}
+
+/// The stream `index` of `domain` under `seed`.
+pub fn stream(seed: u64, index: u64, domain: Domain) -> Rng {
+    Rng::seed_from_u64(stream_seed(seed, index, domain))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::RngExt;
+
+    #[test]
+    fn streams_are_distinct_across_seed_index_and_domain() {
+        let a: u64 = stream(0, 1, Domain::Scenario).random();
+        let b: u64 = stream(1, 0, Domain::Scenario).random();
+        let c: u64 = stream(0, 1, Domain::Policy).random();
+        let d: u64 = stream(0, 1, Domain::Scenario).random();
+        assert_ne!(a, b);
+        assert_ne!(a, c);
+        assert_eq!(a, d);
+    }
+}

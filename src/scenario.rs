@@ -1,0 +1,320 @@
+//! The scalar reference engine: one `merge-v0` scenario in f64, written for clarity and used as
+//! the oracle for the batch engine. It follows the transition order of spec 2.2 (accelerations
+//! from the pre-step scene, clamped kinematics, lane transfer and end clamp of 2.3, wrap-around
+//! of 1.6), the reward and termination of 4, and the initial state and burn-in of 8.1.
+//!
+//! A `Scenario` is `Copy` and holds no heap memory, so planners can clone it cheaply; it carries
+//! the episode's hidden driver parameters (cooperation level, desired speed) with the state.
+
+use crate::action::{action_map, is_valid};
+use crate::cidm::{cidm_accelerations, EgoView};
+use crate::collision::vehicles_collide;
+use crate::config::{Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, MAX_CARS};
+use crate::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
+use crate::observation::{features_raw, normalise, OBS_DIM};
+use rand::RngExt;
+use rand_distr::{Distribution, Normal};
+
+/// Decision period, s.
+pub const DT: f64 = 0.5;
+
+/// The ego vehicle: lane, arc length along it (m), speed (m/s), current acceleration (m/s²).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ego {
+    pub lane: Lane,
+    pub s: f64,
+    pub v: f64,
+    pub a: f64,
+}
+
+/// The result of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepOutcome {
+    pub reward: f64,
+    /// MDP terminal: goal or collision
+    pub terminated: bool,
+    /// time limit reached (may coincide with `terminated`)
+    pub truncated: bool,
+    /// the ego overlaps a car and did not reach the goal in this step
+    pub collision: bool,
+    /// the ego reached s = 150 m on the main lane
+    pub goal: bool,
+}
+
+/// One merge scenario: the ego, up to `MAX_CARS` main-lane cars in id order (car k has id k + 2)
+/// with their hidden driver parameters, and the step counter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scenario {
+    pub ego: Ego,
+    pub n_cars: usize,
+    /// main-lane arc length, m
+    pub car_s: [f64; MAX_CARS],
+    /// speed, m/s
+    pub car_v: [f64; MAX_CARS],
+    /// acceleration applied in the last step, m/s² (diagnostic: the C-IDM is memoryless)
+    pub car_a: [f64; MAX_CARS],
+    /// hidden cooperation level c in [0, 1]
+    pub cooperation: [f64; MAX_CARS],
+    /// hidden desired speed, m/s
+    pub desired_speed: [f64; MAX_CARS],
+    /// decision steps taken in this episode
+    pub t: u32,
+}
+
+/// Δs and v' of one step under constant acceleration, both clamped at 0 (spec 2.2 step 5).
+#[inline]
+pub fn kinematics(v: f64, a: f64) -> (f64, f64) {
+    let ds = v * DT + 0.5 * a * DT * DT;
+    let v_new = v + a * DT;
+    (
+        if ds > 0.0 { ds } else { 0.0 },
+        if v_new > 0.0 { v_new } else { 0.0 },
+    )
+}
+
+/// Move a vehicle along its lane (spec 2.3): a ramp vehicle passing L_R (strictly) continues on
+/// the main lane from s = 100; the main lane ends at 150.
+#[inline]
+pub fn advance(lane: Lane, s: f64, ds: f64) -> (Lane, f64) {
+    match lane {
+        Lane::Merge => {
+            if s + ds > MERGE_LANE_LENGTH {
+                (Lane::Main, 100.0 + (ds - (MERGE_LANE_LENGTH - s)))
+            } else {
+                (Lane::Merge, s + ds)
+            }
+        }
+        Lane::Main => (Lane::Main, advance_main(s, ds)),
+    }
+}
+
+/// Main-lane move with the end clamp.
+#[inline]
+pub fn advance_main(s: f64, ds: f64) -> f64 {
+    let x = s + ds;
+    if x > ROAD_END {
+        ROAD_END
+    } else {
+        x
+    }
+}
+
+/// Wrap-around of a non-ego main-lane car (spec 1.6).
+#[inline]
+pub fn wrap(s: f64) -> f64 {
+    if s >= WRAP_S {
+        0.0
+    } else {
+        s
+    }
+}
+
+impl Scenario {
+    /// An empty scenario: the ego at the ramp start at rest, no cars.
+    pub fn empty() -> Self {
+        Scenario {
+            ego: Ego {
+                lane: Lane::Merge,
+                s: 0.0,
+                v: 0.0,
+                a: 0.0,
+            },
+            n_cars: 0,
+            car_s: [0.0; MAX_CARS],
+            car_v: [0.0; MAX_CARS],
+            car_a: [0.0; MAX_CARS],
+            cooperation: [0.0; MAX_CARS],
+            desired_speed: [0.0; MAX_CARS],
+            t: 0,
+        }
+    }
+
+    /// Append a car (the next id). Panics past `MAX_CARS`; callers validate first.
+    pub fn push_car(&mut self, s: f64, v: f64, cooperation: f64, desired_speed: f64) {
+        let k = self.n_cars;
+        assert!(k < MAX_CARS, "at most {MAX_CARS} cars");
+        self.car_s[k] = s;
+        self.car_v[k] = v;
+        self.car_a[k] = 0.0;
+        self.cooperation[k] = cooperation;
+        self.desired_speed[k] = desired_speed;
+        self.n_cars += 1;
+    }
+
+    /// Sample an initial state (spec 8.1): car count, slots without replacement, speeds,
+    /// drivers, then a burn-in of the cars alone; the ego starts at the ramp start.
+    pub fn sample(cfg: &ScenarioConfig, rng: &mut crate::rng::Rng) -> Self {
+        let mut sc = Scenario::empty();
+        let n = rng.random_range(cfg.min_cars..=cfg.max_cars);
+        // n distinct slots of LinRange(0, 150, max_cars): a partial Fisher-Yates shuffle.
+        let slots = cfg.max_cars;
+        let mut idx = [0usize; MAX_CARS];
+        for (k, x) in idx.iter_mut().enumerate().take(slots) {
+            *x = k;
+        }
+        for k in 0..n {
+            let j = rng.random_range(k..slots);
+            idx.swap(k, j);
+        }
+        let speed =
+            Normal::new(cfg.initial_speed_mean, cfg.initial_speed_std).expect("validated std >= 0");
+        for k in 0..n {
+            // Julia's LinRange element j: (j / (len - 1)) * stop, with start 0.
+            let s = (idx[k] as f64 / (slots - 1) as f64) * ROAD_END;
+            sc.car_s[k] = s;
+            sc.car_v[k] = speed.sample(rng);
+        }
+        sc.n_cars = n;
+        for k in 0..n {
+            sc.desired_speed[k] = match cfg.desired_speed {
+                DesiredSpeed::Reference => {
+                    let u: f64 = rng.random();
+                    if u < 0.2 {
+                        4.0
+                    } else if u < 0.5 {
+                        5.0
+                    } else {
+                        6.0
+                    }
+                }
+                DesiredSpeed::Uniform => [4.0, 5.0, 6.0][rng.random_range(0..3usize)],
+                DesiredSpeed::Constant(v) => v,
+            };
+            sc.cooperation[k] = match cfg.cooperation {
+                Cooperation::BinaryUniform => {
+                    if rng.random_bool(0.5) {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+                Cooperation::Uniform => rng.random::<f64>(),
+                Cooperation::Grid => rng.random_range(0..=100u32) as f64 / 100.0,
+                Cooperation::Binary => {
+                    if rng.random_bool(0.1) {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+                Cooperation::Constant(c) => c,
+            };
+        }
+        let burn_in = rng.random_range(cfg.burn_in_min..=cfg.burn_in_max);
+        for _ in 0..burn_in {
+            sc.traffic_step(EgoView::Absent, cfg.idm_negative_gap);
+        }
+        sc.ego = Ego {
+            lane: Lane::Merge,
+            s: 0.0,
+            v: cfg.ego_initial_speed,
+            a: 0.0,
+        };
+        sc.t = 0;
+        sc
+    }
+
+    /// How the main-lane drivers see the ego.
+    #[inline]
+    pub fn ego_view(&self) -> EgoView {
+        match self.ego.lane {
+            Lane::Merge => EgoView::Merge {
+                s: self.ego.s,
+                v: self.ego.v,
+            },
+            Lane::Main => EgoView::Main {
+                s: self.ego.s,
+                v: self.ego.v,
+            },
+        }
+    }
+
+    /// Accelerate, move and wrap every main-lane car from the current scene (spec 2.2 steps 4-6).
+    fn traffic_step(&mut self, ego: EgoView, negative_gap: NegativeGap) {
+        let n = self.n_cars;
+        let mut acc = [0.0; MAX_CARS];
+        cidm_accelerations(
+            ego,
+            &self.car_s[..n],
+            &self.car_v[..n],
+            &self.cooperation[..n],
+            &self.desired_speed[..n],
+            negative_gap,
+            &mut acc[..n],
+        );
+        for k in 0..n {
+            let (ds, v_new) = kinematics(self.car_v[k], acc[k]);
+            self.car_s[k] = wrap(advance_main(self.car_s[k], ds));
+            self.car_v[k] = v_new;
+            self.car_a[k] = acc[k];
+        }
+    }
+
+    /// One decision step with `action` in 1..=7 (spec 2.2, 4). Panics on an invalid action;
+    /// the env and CLI layers validate actions first.
+    pub fn step(&mut self, action: u8, cfg: &ScenarioConfig) -> StepOutcome {
+        assert!(is_valid(action), "action {action} is not in 1..=7");
+        self.ego.a = action_map(self.ego.a, action);
+        // Cars read the pre-step ego; the ego moves after their accelerations are fixed.
+        let view = self.ego_view();
+        let (ds, v_new) = kinematics(self.ego.v, self.ego.a);
+        self.traffic_step(view, cfg.idm_negative_gap);
+        let (lane, s) = advance(self.ego.lane, self.ego.s, ds);
+        self.ego.lane = lane;
+        self.ego.s = s;
+        self.ego.v = v_new;
+        self.t += 1;
+        self.outcome(cfg)
+    }
+
+    /// Reward and flags of the current state, as after a step (spec 4, 2.1).
+    pub fn outcome(&self, cfg: &ScenarioConfig) -> StepOutcome {
+        let goal = self.at_goal();
+        let collision = !goal && self.ego_collides();
+        StepOutcome {
+            reward: if goal {
+                cfg.goal_reward
+            } else if collision {
+                cfg.collision_reward
+            } else {
+                0.0
+            },
+            terminated: goal || collision,
+            truncated: self.t >= cfg.time_limit,
+            collision,
+            goal,
+        }
+    }
+
+    /// The ego is on the main lane at the road end.
+    #[inline]
+    pub fn at_goal(&self) -> bool {
+        self.ego.lane == Lane::Main && self.ego.s >= ROAD_END
+    }
+
+    /// The ego overlaps some car (spec 1.4).
+    pub fn ego_collides(&self) -> bool {
+        let ego = global_pose(self.ego.lane, self.ego.s);
+        (0..self.n_cars).any(|k| vehicles_collide(ego, global_pose(Lane::Main, self.car_s[k])))
+    }
+
+    /// Raw 15-value features (spec 6.2).
+    pub fn features_raw(&self, observe_cooperation: bool) -> [f64; OBS_DIM] {
+        let n = self.n_cars;
+        features_raw(
+            self.ego.lane,
+            self.ego.s,
+            self.ego.v,
+            self.ego.a,
+            &self.car_s[..n],
+            &self.car_v[..n],
+            &self.cooperation[..n],
+            observe_cooperation,
+        )
+    }
+
+    /// Write the normalised observation into `out[..15]`.
+    pub fn observe(&self, observe_cooperation: bool, out: &mut [f32]) {
+        normalise(&self.features_raw(observe_cooperation), out);
+    }
+}

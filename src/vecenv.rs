@@ -1,0 +1,619 @@
+//! The vectorized `merge-v0` environment with Gymnasium semantics (conventions: terminated vs
+//! truncated, `NextStep` / `SameStep` / `Disabled` autoreset, info as columns), over either the
+//! scalar reference engine or the SIMD batch engine; both give identical results. Every env owns
+//! one RNG stream (`rng.rs`), so results depend neither on the batch size nor on the threads.
+//! `step` writes into a caller-owned `StepBatch` and allocates nothing.
+
+use crate::batch::Chunk;
+use crate::config::{ConfigError, ScenarioConfig};
+use crate::observation::OBS_DIM;
+use crate::par::Par;
+use crate::rng::{stream, Domain, Rng};
+use crate::scenario::{Scenario, StepOutcome};
+use crate::simd::LANES;
+
+/// What happens after an episode ends (Gymnasium's names).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Autoreset {
+    /// The step after an episode end resets the env: its action is ignored, reward 0.
+    NextStep,
+    /// The ending step resets at once; its final observation goes to `final_obs`.
+    SameStep,
+    /// The caller resets finished envs with `reset_done` / `reset_envs`.
+    Disabled,
+}
+
+/// Which engine steps the scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Engine {
+    /// one f64 scenario at a time (the reference)
+    Scalar,
+    /// four scenarios per f64x4 SIMD vector
+    Batch,
+}
+
+/// Misuse of the environment.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("n_envs must be at least 1")]
+    NoEnvs,
+    #[error("expected {expected} values (one per env), got {got}")]
+    ShapeMismatch { expected: usize, got: usize },
+    #[error("env {env}: action {action} is not in 1..=7")]
+    InvalidAction { env: usize, action: u8 },
+    #[error("env {env} has finished its episode and autoreset is disabled: call reset_done or reset_envs first")]
+    NeedsReset { env: usize },
+    #[error("StepBatch holds {got} envs, the env has {expected}")]
+    BatchSize { expected: usize, got: usize },
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+/// Per-step outputs as columns, one entry per env; observations are `[n_envs x 15]` row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepBatch {
+    pub obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// the episode ended in a collision in this step
+    pub collision: Vec<bool>,
+    /// the ego reached the goal in this step
+    pub goal: Vec<bool>,
+    /// the time limit was reached in this step (same as `truncated`)
+    pub timeout: Vec<bool>,
+    /// steps of the current (or just ended) episode
+    pub episode_length: Vec<u32>,
+    /// undiscounted return of the current (or just ended) episode
+    pub episode_return: Vec<f32>,
+    /// `SameStep` only: the last observation of an episode that ended in this step
+    pub final_obs: Vec<f32>,
+    pub has_final_obs: Vec<bool>,
+}
+
+impl StepBatch {
+    pub fn new(n_envs: usize) -> Self {
+        StepBatch {
+            obs: vec![0.0; n_envs * OBS_DIM],
+            reward: vec![0.0; n_envs],
+            terminated: vec![false; n_envs],
+            truncated: vec![false; n_envs],
+            collision: vec![false; n_envs],
+            goal: vec![false; n_envs],
+            timeout: vec![false; n_envs],
+            episode_length: vec![0; n_envs],
+            episode_return: vec![0.0; n_envs],
+            final_obs: vec![0.0; n_envs * OBS_DIM],
+            has_final_obs: vec![false; n_envs],
+        }
+    }
+
+    pub fn n_envs(&self) -> usize {
+        self.reward.len()
+    }
+
+    /// Observation row of env `i`.
+    pub fn obs_row(&self, i: usize) -> &[f32] {
+        &self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]
+    }
+
+    fn view<'a>(&'a mut self, actions: &'a [u8]) -> OutView<'a> {
+        OutView {
+            actions,
+            obs: &mut self.obs,
+            reward: &mut self.reward,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            collision: &mut self.collision,
+            goal: &mut self.goal,
+            timeout: &mut self.timeout,
+            episode_length: &mut self.episode_length,
+            episode_return: &mut self.episode_return,
+            final_obs: &mut self.final_obs,
+            has_final_obs: &mut self.has_final_obs,
+        }
+    }
+}
+
+/// A contiguous range of envs of a `StepBatch`, with their actions (or reset mask).
+struct OutView<'a> {
+    actions: &'a [u8],
+    obs: &'a mut [f32],
+    reward: &'a mut [f32],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    collision: &'a mut [bool],
+    goal: &'a mut [bool],
+    timeout: &'a mut [bool],
+    episode_length: &'a mut [u32],
+    episode_return: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    has_final_obs: &'a mut [bool],
+}
+
+impl<'a> OutView<'a> {
+    fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    fn split_at(self, n: usize) -> (OutView<'a>, OutView<'a>) {
+        let (a0, a1) = self.actions.split_at(n);
+        let (o0, o1) = self.obs.split_at_mut(n * OBS_DIM);
+        let (r0, r1) = self.reward.split_at_mut(n);
+        let (te0, te1) = self.terminated.split_at_mut(n);
+        let (tr0, tr1) = self.truncated.split_at_mut(n);
+        let (c0, c1) = self.collision.split_at_mut(n);
+        let (g0, g1) = self.goal.split_at_mut(n);
+        let (ti0, ti1) = self.timeout.split_at_mut(n);
+        let (l0, l1) = self.episode_length.split_at_mut(n);
+        let (e0, e1) = self.episode_return.split_at_mut(n);
+        let (f0, f1) = self.final_obs.split_at_mut(n * OBS_DIM);
+        let (h0, h1) = self.has_final_obs.split_at_mut(n);
+        (
+            OutView {
+                actions: a0,
+                obs: o0,
+                reward: r0,
+                terminated: te0,
+                truncated: tr0,
+                collision: c0,
+                goal: g0,
+                timeout: ti0,
+                episode_length: l0,
+                episode_return: e0,
+                final_obs: f0,
+                has_final_obs: h0,
+            },
+            OutView {
+                actions: a1,
+                obs: o1,
+                reward: r1,
+                terminated: te1,
+                truncated: tr1,
+                collision: c1,
+                goal: g1,
+                timeout: ti1,
+                episode_length: l1,
+                episode_return: e1,
+                final_obs: f1,
+                has_final_obs: h1,
+            },
+        )
+    }
+
+    fn obs_row(&mut self, l: usize) -> &mut [f32] {
+        &mut self.obs[l * OBS_DIM..(l + 1) * OBS_DIM]
+    }
+
+    /// Columns of a freshly reset env.
+    fn clear(&mut self, l: usize) {
+        self.reward[l] = 0.0;
+        self.terminated[l] = false;
+        self.truncated[l] = false;
+        self.collision[l] = false;
+        self.goal[l] = false;
+        self.timeout[l] = false;
+        self.episode_length[l] = 0;
+        self.episode_return[l] = 0.0;
+        self.has_final_obs[l] = false;
+    }
+
+    /// Record a step's outcome for env `l` (its observation is already in `obs`). Returns
+    /// `true` when the env must be reset now (`SameStep`), after copying the final observation.
+    fn record(
+        &mut self,
+        l: usize,
+        o: &StepOutcome,
+        t: u32,
+        book: &mut Book,
+        mode: Autoreset,
+    ) -> bool {
+        book.ret += o.reward;
+        self.reward[l] = o.reward as f32;
+        self.terminated[l] = o.terminated;
+        self.truncated[l] = o.truncated;
+        self.collision[l] = o.collision;
+        self.goal[l] = o.goal;
+        self.timeout[l] = o.truncated;
+        self.episode_length[l] = t;
+        self.episode_return[l] = book.ret as f32;
+        self.has_final_obs[l] = false;
+        if !(o.terminated || o.truncated) {
+            return false;
+        }
+        match mode {
+            Autoreset::NextStep | Autoreset::Disabled => {
+                book.done = true;
+                false
+            }
+            Autoreset::SameStep => {
+                let (src, dst) = (l * OBS_DIM, (l + 1) * OBS_DIM);
+                self.final_obs[src..dst].copy_from_slice(&self.obs[src..dst]);
+                self.has_final_obs[l] = true;
+                true
+            }
+        }
+    }
+}
+
+/// Per-env bookkeeping beside the engine state.
+#[derive(Debug, Clone)]
+struct Book {
+    rng: Rng,
+    /// undiscounted return so far, f64 so long episodes do not drift
+    ret: f64,
+    /// episode over, waiting for a reset
+    done: bool,
+}
+
+impl Book {
+    fn new(rng: Rng) -> Self {
+        Book {
+            rng,
+            ret: 0.0,
+            done: false,
+        }
+    }
+
+    /// A new episode from this env's stream.
+    fn fresh(&mut self, cfg: &ScenarioConfig) -> Scenario {
+        self.ret = 0.0;
+        self.done = false;
+        Scenario::sample(cfg, &mut self.rng)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct ScalarSlot {
+    sc: Scenario,
+    book: Book,
+}
+
+#[derive(Debug, Clone)]
+struct BatchChunk {
+    chunk: Chunk,
+    books: [Book; LANES],
+}
+
+enum State {
+    Scalar(Vec<ScalarSlot>),
+    Batch(Vec<BatchChunk>),
+}
+
+/// Run `g` on every unit (one env for the scalar engine, one chunk of 4 for the batch engine)
+/// with its slice of the outputs, splitting recursively across the pool's threads.
+fn run_units<U: Send, G: Fn(&mut U, OutView<'_>) + Sync>(
+    units: &mut [U],
+    per: usize,
+    view: OutView<'_>,
+    grain: usize,
+    g: &G,
+) {
+    if units.len() <= grain {
+        let mut v = view;
+        for u in units.iter_mut() {
+            let n = per.min(v.len());
+            let (head, tail) = v.split_at(n);
+            g(u, head);
+            v = tail;
+        }
+    } else {
+        let mid = units.len() / 2;
+        let (a, b) = units.split_at_mut(mid);
+        let cut = (mid * per).min(view.len());
+        let (va, vb) = view.split_at(cut);
+        rayon::join(
+            || run_units(a, per, va, grain, g),
+            || run_units(b, per, vb, grain, g),
+        );
+    }
+}
+
+/// A batch of `n_envs` independent merge scenarios.
+pub struct VecEnv {
+    cfg: ScenarioConfig,
+    n_envs: usize,
+    autoreset: Autoreset,
+    state: State,
+    pool: Option<rayon::ThreadPool>,
+    par: Par,
+    /// env steps taken since construction (a vector step of N envs counts N)
+    env_steps: u64,
+}
+
+impl VecEnv {
+    /// Build `n_envs` envs (seeded with 0 until `reset`).
+    pub fn new(
+        cfg: ScenarioConfig,
+        n_envs: usize,
+        engine: Engine,
+        autoreset: Autoreset,
+        par: Par,
+    ) -> Result<Self, EnvError> {
+        cfg.validate()?;
+        if n_envs == 0 {
+            return Err(EnvError::NoEnvs);
+        }
+        let book = |i: usize| Book::new(stream(0, i as u64, Domain::Scenario));
+        let state = match engine {
+            Engine::Scalar => State::Scalar(
+                (0..n_envs)
+                    .map(|i| ScalarSlot {
+                        sc: Scenario::empty(),
+                        book: book(i),
+                    })
+                    .collect(),
+            ),
+            Engine::Batch => State::Batch(
+                (0..n_envs.div_ceil(LANES))
+                    .map(|c| BatchChunk {
+                        chunk: Chunk::default(),
+                        books: std::array::from_fn(|l| book(c * LANES + l)),
+                    })
+                    .collect(),
+            ),
+        };
+        Ok(VecEnv {
+            cfg,
+            n_envs,
+            autoreset,
+            state,
+            pool: par.pool(),
+            par,
+            env_steps: 0,
+        })
+    }
+
+    pub fn n_envs(&self) -> usize {
+        self.n_envs
+    }
+    pub fn obs_dim(&self) -> usize {
+        OBS_DIM
+    }
+    pub fn n_actions(&self) -> usize {
+        crate::action::N_ACTIONS
+    }
+    pub fn config(&self) -> &ScenarioConfig {
+        &self.cfg
+    }
+    pub fn autoreset(&self) -> Autoreset {
+        self.autoreset
+    }
+    pub fn par(&self) -> Par {
+        self.par
+    }
+    /// Env steps taken so far.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    fn dispatch<GS, GB>(&mut self, view: OutView<'_>, gs: GS, gb: GB)
+    where
+        GS: Fn(&mut ScalarSlot, OutView<'_>) + Sync,
+        GB: Fn(&mut BatchChunk, OutView<'_>) + Sync,
+    {
+        let threads = self.par.n_threads();
+        match (&mut self.state, &self.pool) {
+            (State::Scalar(slots), pool) => {
+                let grain = if pool.is_some() {
+                    (slots.len() / (threads * 8)).max(16)
+                } else {
+                    usize::MAX
+                };
+                match pool {
+                    Some(p) => p.install(|| run_units(slots, 1, view, grain, &gs)),
+                    None => run_units(slots, 1, view, grain, &gs),
+                }
+            }
+            (State::Batch(chunks), pool) => {
+                let grain = if pool.is_some() {
+                    (chunks.len() / (threads * 8)).max(4)
+                } else {
+                    usize::MAX
+                };
+                match pool {
+                    Some(p) => p.install(|| run_units(chunks, LANES, view, grain, &gb)),
+                    None => run_units(chunks, LANES, view, grain, &gb),
+                }
+            }
+        }
+    }
+
+    fn check_batch(&self, out: &StepBatch) -> Result<(), EnvError> {
+        if out.n_envs() != self.n_envs {
+            return Err(EnvError::BatchSize {
+                expected: self.n_envs,
+                got: out.n_envs(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Re-seed every env: env i takes stream (seed, i) and starts a new episode.
+    pub fn reset(&mut self, seed: u64, out: &mut StepBatch) -> Result<(), EnvError> {
+        let seeds: Vec<u64> = (0..self.n_envs as u64)
+            .map(|i| crate::rng::stream_seed(seed, i, Domain::Scenario))
+            .collect();
+        self.reset_with_seeds(&seeds, out)
+    }
+
+    /// Re-seed env i with the explicit 64-bit stream seed `seeds[i]`
+    /// (`Xoshiro256PlusPlus::seed_from_u64`) and start new episodes.
+    pub fn reset_with_seeds(&mut self, seeds: &[u64], out: &mut StepBatch) -> Result<(), EnvError> {
+        use rand::SeedableRng;
+        self.check_batch(out)?;
+        if seeds.len() != self.n_envs {
+            return Err(EnvError::ShapeMismatch {
+                expected: self.n_envs,
+                got: seeds.len(),
+            });
+        }
+        let mut i = 0;
+        match &mut self.state {
+            State::Scalar(slots) => {
+                for s in slots.iter_mut() {
+                    s.book.rng = Rng::seed_from_u64(seeds[i]);
+                    i += 1;
+                }
+            }
+            State::Batch(chunks) => {
+                for c in chunks.iter_mut() {
+                    for b in c.books.iter_mut() {
+                        if i < seeds.len() {
+                            b.rng = Rng::seed_from_u64(seeds[i]);
+                        }
+                        i += 1;
+                    }
+                }
+            }
+        }
+        let mask = vec![1u8; self.n_envs];
+        self.reset_masked(&mask, out);
+        Ok(())
+    }
+
+    /// Start new episodes in the envs where `mask[i]`, continuing their streams; other envs'
+    /// columns are left as they are.
+    pub fn reset_envs(&mut self, mask: &[bool], out: &mut StepBatch) -> Result<(), EnvError> {
+        self.check_batch(out)?;
+        if mask.len() != self.n_envs {
+            return Err(EnvError::ShapeMismatch {
+                expected: self.n_envs,
+                got: mask.len(),
+            });
+        }
+        let m: Vec<u8> = mask.iter().map(|&b| b as u8).collect();
+        self.reset_masked(&m, out);
+        Ok(())
+    }
+
+    /// Reset exactly the envs whose episode is over (for `Autoreset::Disabled`).
+    pub fn reset_done(&mut self, out: &mut StepBatch) -> Result<(), EnvError> {
+        let mask: Vec<bool> = (0..self.n_envs).map(|i| self.is_done(i)).collect();
+        self.reset_envs(&mask, out)
+    }
+
+    /// Whether env `i` finished its episode and waits for a reset.
+    pub fn is_done(&self, i: usize) -> bool {
+        match &self.state {
+            State::Scalar(slots) => slots[i].book.done,
+            State::Batch(chunks) => chunks[i / LANES].books[i % LANES].done,
+        }
+    }
+
+    fn reset_masked(&mut self, mask: &[u8], out: &mut StepBatch) {
+        let cfg = self.cfg.clone();
+        let oc = cfg.observe_cooperation;
+        let view = out.view(mask);
+        self.dispatch(
+            view,
+            |slot, mut v| {
+                if v.actions[0] != 0 {
+                    slot.sc = slot.book.fresh(&cfg);
+                    slot.sc.observe(oc, v.obs_row(0));
+                    v.clear(0);
+                }
+            },
+            |bc, mut v| {
+                for l in 0..v.len() {
+                    if v.actions[l] != 0 {
+                        let sc = bc.books[l].fresh(&cfg);
+                        bc.chunk.write_lane(l, &sc);
+                        sc.observe(oc, v.obs_row(l));
+                        v.clear(l);
+                    }
+                }
+            },
+        );
+    }
+
+    /// One vector step: env i takes `actions[i]` (1..=7). Outputs go into `out` in place.
+    pub fn step(&mut self, actions: &[u8], out: &mut StepBatch) -> Result<(), EnvError> {
+        self.check_batch(out)?;
+        if actions.len() != self.n_envs {
+            return Err(EnvError::ShapeMismatch {
+                expected: self.n_envs,
+                got: actions.len(),
+            });
+        }
+        if let Some(env) = actions.iter().position(|&a| !crate::action::is_valid(a)) {
+            return Err(EnvError::InvalidAction {
+                env,
+                action: actions[env],
+            });
+        }
+        if self.autoreset == Autoreset::Disabled {
+            if let Some(env) = (0..self.n_envs).find(|&i| self.is_done(i)) {
+                return Err(EnvError::NeedsReset { env });
+            }
+        }
+        let cfg = self.cfg.clone();
+        let oc = cfg.observe_cooperation;
+        let mode = self.autoreset;
+        let n_max = cfg.max_cars;
+        let view = out.view(actions);
+        self.dispatch(
+            view,
+            |slot, mut v| {
+                if slot.book.done {
+                    slot.sc = slot.book.fresh(&cfg);
+                    slot.sc.observe(oc, v.obs_row(0));
+                    v.clear(0);
+                    return;
+                }
+                let o = slot.sc.step(v.actions[0], &cfg);
+                slot.sc.observe(oc, v.obs_row(0));
+                if v.record(0, &o, slot.sc.t, &mut slot.book, mode) {
+                    slot.sc = slot.book.fresh(&cfg);
+                    slot.sc.observe(oc, v.obs_row(0));
+                }
+            },
+            |bc, mut v| {
+                let m = v.len();
+                let outcomes = bc.chunk.step(v.actions, &cfg, n_max);
+                {
+                    let mut rows: [&mut [f32]; LANES] = Default::default();
+                    for (l, row) in v.obs.chunks_exact_mut(OBS_DIM).enumerate() {
+                        rows[l] = row;
+                    }
+                    bc.chunk.observe(oc, n_max, &mut rows[..m]);
+                }
+                for l in 0..m {
+                    let book = &mut bc.books[l];
+                    let reset_now = if book.done {
+                        v.clear(l);
+                        true
+                    } else {
+                        v.record(l, &outcomes[l], bc.chunk.t[l], book, mode)
+                    };
+                    if reset_now {
+                        let sc = book.fresh(&cfg);
+                        bc.chunk.write_lane(l, &sc);
+                        sc.observe(oc, v.obs_row(l));
+                    }
+                }
+            },
+        );
+        self.env_steps += self.n_envs as u64;
+        Ok(())
+    }
+
+    /// A copy of env `i`'s full state, hidden driver parameters included.
+    pub fn scenario(&self, i: usize) -> Scenario {
+        match &self.state {
+            State::Scalar(slots) => slots[i].sc,
+            State::Batch(chunks) => chunks[i / LANES].chunk.read_lane(i % LANES),
+        }
+    }
+
+    /// Replace env `i`'s state (for tests and planners); its stream is kept.
+    pub fn set_scenario(&mut self, i: usize, sc: &Scenario) {
+        match &mut self.state {
+            State::Scalar(slots) => slots[i].sc = *sc,
+            State::Batch(chunks) => chunks[i / LANES].chunk.write_lane(i % LANES, sc),
+        }
+    }
+}
