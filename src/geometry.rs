@@ -101,7 +101,6 @@ mod tests {
         assert_eq!(a, MERGE_LANE_START);
         assert_eq!(merge_lane_length(a), MERGE_LANE_LENGTH);
         assert_eq!((-a.1).atan2(-a.0), MERGE_LANE_HEADING);
-        assert!(MERGE_LANE_LENGTH < 50.0);
         assert_eq!(MERGE_LANE_LENGTH.next_up(), 50.0);
     }
 

@@ -6,6 +6,10 @@
 //! - [`batch`]: the structure-of-arrays SIMD engine over thousands of scenarios.
 //! - [`vecenv`]: the Gymnasium-style vectorized environment over either engine.
 
+// Index loops over parallel SoA arrays read better than zipped iterators; negated float
+// comparisons and hand-written clamps are deliberate (NaN must fall into a defined branch).
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord, clippy::manual_clamp)]
+
 pub mod action;
 pub mod batch;
 pub mod cidm;
