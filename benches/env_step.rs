@@ -18,15 +18,26 @@ use std::time::Duration;
 
 fn action_table(n: usize) -> Vec<Vec<u8>> {
     let mut rng = stream(0, 0, Domain::Policy);
-    (0..64).map(|_| (0..n).map(|_| rng.random_range(1..=7u8)).collect()).collect()
+    (0..64)
+        .map(|_| (0..n).map(|_| rng.random_range(1..=7u8)).collect())
+        .collect()
 }
 
 fn batch_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("batch_step");
-    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
+    g.measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(20);
     for &n in &[1usize, 64, 1024, 8192] {
         for &threads in &[1usize, 2] {
-            let mut env = VecEnv::new(ScenarioConfig::default(), n, Engine::Batch, Autoreset::SameStep, Par::threads(threads)).unwrap();
+            let mut env = VecEnv::new(
+                ScenarioConfig::default(),
+                n,
+                Engine::Batch,
+                Autoreset::SameStep,
+                Par::threads(threads),
+            )
+            .unwrap();
             let mut out = StepBatch::new(n);
             env.reset(0, &mut out).unwrap();
             let table = action_table(n);
@@ -45,8 +56,17 @@ fn batch_step(c: &mut Criterion) {
 
 fn scalar_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("scalar_step");
-    g.measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500)).sample_size(20);
-    let mut env = VecEnv::new(ScenarioConfig::default(), 1024, Engine::Scalar, Autoreset::SameStep, Par::Seq).unwrap();
+    g.measurement_time(Duration::from_secs(2))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(20);
+    let mut env = VecEnv::new(
+        ScenarioConfig::default(),
+        1024,
+        Engine::Scalar,
+        Autoreset::SameStep,
+        Par::Seq,
+    )
+    .unwrap();
     let mut out = StepBatch::new(1024);
     env.reset(0, &mut out).unwrap();
     let table = action_table(1024);
@@ -79,7 +99,9 @@ fn kernel_data() -> ([Scenario; LANES], Chunk) {
 
 fn cidm_kernel(c: &mut Criterion) {
     let mut g = c.benchmark_group("cidm_kernel");
-    g.measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500)).sample_size(30);
+    g.measurement_time(Duration::from_secs(2))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(30);
     let (scs, chunk) = kernel_data();
     let n_max = ScenarioConfig::default().max_cars;
     let vehicles: usize = scs.iter().map(|s| s.n_cars).sum();
@@ -90,7 +112,10 @@ fn cidm_kernel(c: &mut Criterion) {
             for sc in black_box(&scs) {
                 let n = sc.n_cars;
                 cidm_accelerations(
-                    EgoView::Merge { s: sc.ego.s, v: sc.ego.v },
+                    EgoView::Merge {
+                        s: sc.ego.s,
+                        v: sc.ego.v,
+                    },
                     &sc.car_s[..n],
                     &sc.car_v[..n],
                     &sc.cooperation[..n],
@@ -107,7 +132,11 @@ fn cidm_kernel(c: &mut Criterion) {
         b.iter(|| {
             let ch = black_box(&chunk);
             simd::cidm_accelerations(
-                EgoX4 { s: ch.ego_s, v: ch.ego_v, main: ch.ego_main },
+                EgoX4 {
+                    s: ch.ego_s,
+                    v: ch.ego_v,
+                    main: ch.ego_main,
+                },
                 &ch.car_s[..n_max],
                 &ch.car_v[..n_max],
                 &ch.cooperation[..n_max],
@@ -123,7 +152,9 @@ fn cidm_kernel(c: &mut Criterion) {
 
 fn observation(c: &mut Criterion) {
     let mut g = c.benchmark_group("observe");
-    g.measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500)).sample_size(30);
+    g.measurement_time(Duration::from_secs(2))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(30);
     let (scs, chunk) = kernel_data();
     let n_max = ScenarioConfig::default().max_cars;
     g.throughput(Throughput::Elements(LANES as u64));

@@ -24,13 +24,9 @@ pub const MERGE_GATE: f64 = 20.0;
 /// brakes at -d_max instead of poisoning the state.
 #[inline]
 pub fn clamp_acceleration(a: f64) -> f64 {
-    if a > MAX_ACCELERATION {
-        MAX_ACCELERATION
-    } else if a >= -MAX_DECELERATION {
-        a
-    } else {
-        -MAX_DECELERATION
-    }
+    // `f64::max` returns the non-NaN operand, so NaN lands on -d_max; max/min compile to
+    // branch-free instructions (the clamp is hit often and unpredictably in dense traffic).
+    a.max(-MAX_DECELERATION).min(MAX_ACCELERATION)
 }
 
 /// IDM acceleration of a car at speed `v` behind a leader at `v_oth` with bumper headway `g`
@@ -69,7 +65,9 @@ pub enum EgoView {
     Main { s: f64, v: f64 },
 }
 
-/// Accelerations of every main-lane car from the pre-step scene (spec 2.2 step 4, 5.2, 5.3).
+/// Accelerations of every main-lane car from the pre-step scene (spec 2.2 step 4, 5.2, 5.3),
+/// computed literally as the spec states them: an O(n²) leader search. This is the oracle of
+/// `cidm_accelerations_sorted` (the scalar engine's fast path) and of the SIMD twin.
 ///
 /// `s`, `v`, `cooperation` and `desired_speed` hold the cars in id order; `out[k]` receives
 /// car k's acceleration.
@@ -116,22 +114,137 @@ pub fn cidm_accelerations(
                 best_v = v_e;
             }
         }
-        // Branch-free scans on both sides of car i (the comparison outcome is unpredictable).
-        for (&s_j, &v_j) in s[..i]
-            .iter()
-            .zip(&v[..i])
-            .chain(s[i + 1..].iter().zip(&v[i + 1..]))
-        {
-            let d = s_j - s_i;
-            let better = (d >= 0.0) & (d < best_d);
-            best_d = if better { d } else { best_d };
-            best_v = if better { v_j } else { best_v };
+        for j in 0..n {
+            if j == i {
+                continue;
+            }
+            let d = s[j] - s_i;
+            if d >= 0.0 && d < best_d {
+                best_d = d;
+                best_v = v[j];
+            }
         }
         let (g, v_oth) = if best_d < f64::INFINITY {
             (best_d - CAR_LENGTH, best_v)
         } else {
             // Front-most car: centre-to-centre headway over the 150 m ring.
             (RING_LENGTH - s_i + ring_s, ring_v)
+        };
+        let a_idm = idm_acceleration(v[i], v_oth, g, desired_speed[i], negative_gap);
+        out[i] = match merging {
+            Some((s_b, v_b, ttm_b)) => cidm_merge(
+                a_idm,
+                s_i,
+                v[i],
+                cooperation[i],
+                desired_speed[i],
+                s_b,
+                v_b,
+                ttm_b,
+                negative_gap,
+            ),
+            None => a_idm,
+        };
+    }
+}
+
+/// Sort car indices by (s, index) in place: insertion sort, linear when `order` is already
+/// nearly sorted (cars rarely pass each other; a wrap moves one car from the back to the front).
+/// `order` must be a permutation of `0..s.len()`.
+#[inline]
+pub fn sort_by_position(s: &[f64], order: &mut [u8]) {
+    for a in 1..order.len() {
+        let x = order[a];
+        let sx = s[x as usize];
+        let mut b = a;
+        while b > 0 {
+            let y = order[b - 1];
+            let sy = s[y as usize];
+            if sy > sx || (sy == sx && y > x) {
+                order[b] = y;
+                b -= 1;
+            } else {
+                break;
+            }
+        }
+        order[b] = x;
+    }
+}
+
+/// The same accelerations as `cidm_accelerations`, bit for bit, in O(n) given `order`, the car
+/// indices sorted by (s, index) (`sort_by_position`).
+///
+/// Why it is exact: for fixed s_i, d = s_j - s_i is a non-decreasing function of s_j in IEEE
+/// arithmetic, so the smallest d over the candidates (s_j >= s_i, j != i) is the d of the first
+/// candidate in sorted order, and every candidate with that same rounded d follows it
+/// contiguously; among those the lowest scene index wins, as with the literal strict `<` scan.
+/// The ego (scene index 0) wins every tie.
+#[allow(clippy::too_many_arguments)]
+pub fn cidm_accelerations_sorted(
+    ego: EgoView,
+    s: &[f64],
+    v: &[f64],
+    cooperation: &[f64],
+    desired_speed: &[f64],
+    order: &[u8],
+    negative_gap: NegativeGap,
+    out: &mut [f64],
+) {
+    let n = s.len();
+    debug_assert_eq!(order.len(), n);
+    let (ring_s, ring_v) = match (ego, order.first()) {
+        (EgoView::Main { s: s_e, .. }, Some(&m)) if s_e > s[m as usize] => {
+            (s[m as usize], v[m as usize])
+        }
+        (EgoView::Main { s: s_e, v: v_e }, _) => (s_e, v_e),
+        (_, Some(&m)) => (s[m as usize], v[m as usize]),
+        (_, None) => return,
+    };
+    let merging = match ego {
+        EgoView::Merge { s, v } if s >= MERGE_GATE => {
+            Some((s, v, (CIDM_MERGE_LANE_LENGTH - s) / v))
+        }
+        _ => None,
+    };
+    for p in 0..n {
+        let i = order[p] as usize;
+        let s_i = s[i];
+        // Start of the group of cars at exactly s_i (they precede i when their index is lower).
+        let mut q = p;
+        while q > 0 && s[order[q - 1] as usize] == s_i {
+            q -= 1;
+        }
+        let mut r = if q == p { p + 1 } else { q };
+        let mut best: Option<(f64, usize)> = None;
+        if r < n {
+            let j = order[r] as usize;
+            let d = s[j] - s_i;
+            let mut bj = j;
+            r += 1;
+            loop {
+                if r == p {
+                    r += 1;
+                }
+                if r >= n {
+                    break;
+                }
+                let j2 = order[r] as usize;
+                if s[j2] - s_i != d {
+                    break;
+                }
+                bj = bj.min(j2);
+                r += 1;
+            }
+            best = Some((d, bj));
+        }
+        let (g, v_oth) = match (ego, best) {
+            (EgoView::Main { s: s_e, v: v_e }, b)
+                if s_e - s_i >= 0.0 && b.is_none_or(|(d, _)| s_e - s_i <= d) =>
+            {
+                (s_e - s_i - CAR_LENGTH, v_e)
+            }
+            (_, Some((d, j))) => (d - CAR_LENGTH, v[j]),
+            (_, None) => (RING_LENGTH - s_i + ring_s, ring_v),
         };
         let a_idm = idm_acceleration(v[i], v_oth, g, desired_speed[i], negative_gap);
         out[i] = match merging {

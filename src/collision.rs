@@ -45,6 +45,11 @@ pub fn broad_phase(dx: f64, dy: f64) -> bool {
 
 /// Separating-axis test of two vehicles; touching rectangles collide.
 pub fn vehicles_collide(a: Pose, b: Pose) -> bool {
+    // Cheap pre-filter, implied by the broad phase: sqrt(fl(dx² + dy²)) >= |dx|·(1 - 2⁻⁵²), so
+    // |dx| beyond the radius plus a margin can never pass it.
+    if (b.0 - a.0).abs() > BROAD_PHASE_RADIUS + 1e-9 {
+        return false;
+    }
     if !broad_phase(b.0 - a.0, b.1 - a.1) {
         return false;
     }

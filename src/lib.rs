@@ -8,7 +8,11 @@
 
 // Index loops over parallel SoA arrays read better than zipped iterators; negated float
 // comparisons and hand-written clamps are deliberate (NaN must fall into a defined branch).
-#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord, clippy::manual_clamp)]
+#![allow(
+    clippy::needless_range_loop,
+    clippy::neg_cmp_op_on_partial_ord,
+    clippy::manual_clamp
+)]
 
 pub mod action;
 pub mod batch;

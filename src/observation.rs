@@ -69,12 +69,51 @@ pub fn nearest_rear(base: f64, s: &[f64]) -> Option<(usize, f64)> {
     best
 }
 
+/// `nearest_fore` in O(position) over `order`, the car indices sorted by (s, index); exact for
+/// the same reason as `cidm::cidm_accelerations_sorted` (d = s - base is monotone in s).
+#[inline]
+pub fn nearest_fore_sorted(base: f64, s: &[f64], order: &[u8]) -> Option<(usize, f64)> {
+    let mut q = 0;
+    while q < order.len() && !(s[order[q] as usize] - base >= 0.0) {
+        q += 1;
+    }
+    let first = *order.get(q)? as usize;
+    let d = s[first] - base;
+    let mut best = first;
+    for &j in &order[q + 1..] {
+        if s[j as usize] - base != d {
+            break;
+        }
+        best = best.min(j as usize);
+    }
+    Some((best, d))
+}
+
+/// `nearest_rear` over `order` (see `nearest_fore_sorted`).
+#[inline]
+pub fn nearest_rear_sorted(base: f64, s: &[f64], order: &[u8]) -> Option<(usize, f64)> {
+    let mut q = order.len();
+    while q > 0 && !(base - s[order[q - 1] as usize] >= 0.0) {
+        q -= 1;
+    }
+    if q == 0 {
+        return None;
+    }
+    let last = order[q - 1] as usize;
+    let d = base - s[last];
+    let mut best = last;
+    for &j in order[..q - 1].iter().rev() {
+        if base - s[j as usize] != d {
+            break;
+        }
+        best = best.min(j as usize);
+    }
+    Some((best, d))
+}
+
 /// The four neighbours (car index and centre distance) in layout order (spec 6.1).
 pub fn neighbours(ego_lane: Lane, ego_s: f64, s: &[f64]) -> [Option<(usize, f64)>; 4] {
-    let (near_base, proj_base) = match ego_lane {
-        Lane::Merge => (MAIN_LANE_LENGTH, orthogonal_projection(Lane::Merge, ego_s)),
-        Lane::Main => (ego_s, ego_s),
-    };
+    let (near_base, proj_base) = bases(ego_lane, ego_s);
     [
         nearest_fore(near_base, s),
         nearest_fore(proj_base, s),
@@ -83,15 +122,41 @@ pub fn neighbours(ego_lane: Lane, ego_s: f64, s: &[f64]) -> [Option<(usize, f64)
     ]
 }
 
-/// Raw (un-normalised) features. Cooperation slots hold the true level when
-/// `observe_cooperation`, 0 otherwise.
+/// `neighbours` over `order`, the car indices sorted by (s, index).
+pub fn neighbours_sorted(
+    ego_lane: Lane,
+    ego_s: f64,
+    s: &[f64],
+    order: &[u8],
+) -> [Option<(usize, f64)>; 4] {
+    let (near_base, proj_base) = bases(ego_lane, ego_s);
+    [
+        nearest_fore_sorted(near_base, s, order),
+        nearest_fore_sorted(proj_base, s, order),
+        nearest_rear_sorted(proj_base, s, order),
+        nearest_rear_sorted(near_base, s, order),
+    ]
+}
+
+/// Search bases: the merge point (front, merge) and the ego's orthogonal projection
+/// (fore_main, rear_main) on the ramp; the ego itself on the main lane.
+#[inline]
+fn bases(ego_lane: Lane, ego_s: f64) -> (f64, f64) {
+    match ego_lane {
+        Lane::Merge => (MAIN_LANE_LENGTH, orthogonal_projection(Lane::Merge, ego_s)),
+        Lane::Main => (ego_s, ego_s),
+    }
+}
+
+/// Raw (un-normalised) features from the ego and its `neighbours` (layout order). Cooperation
+/// slots hold the true level when `observe_cooperation`, 0 otherwise.
 #[allow(clippy::too_many_arguments)]
 pub fn features_raw(
     ego_lane: Lane,
     ego_s: f64,
     ego_v: f64,
     ego_a: f64,
-    s: &[f64],
+    neighbours: [Option<(usize, f64)>; 4],
     v: &[f64],
     cooperation: &[f64],
     observe_cooperation: bool,
@@ -100,7 +165,7 @@ pub fn features_raw(
     f[0] = dist_to_merge(ego_lane, ego_s);
     f[1] = ego_v;
     f[2] = ego_a;
-    for (r, nb) in neighbours(ego_lane, ego_s, s).into_iter().enumerate() {
+    for (r, nb) in neighbours.into_iter().enumerate() {
         let base = 3 + 3 * r;
         match nb {
             Some((k, d)) => {

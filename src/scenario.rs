@@ -7,11 +7,11 @@
 //! the episode's hidden driver parameters (cooperation level, desired speed) with the state.
 
 use crate::action::{action_map, is_valid};
-use crate::cidm::{cidm_accelerations, EgoView};
+use crate::cidm::{cidm_accelerations_sorted, sort_by_position, EgoView};
 use crate::collision::vehicles_collide;
 use crate::config::{Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, MAX_CARS};
 use crate::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
-use crate::observation::{features_raw, normalise, OBS_DIM};
+use crate::observation::{features_raw, neighbours_sorted, normalise, OBS_DIM};
 use rand::RngExt;
 use rand_distr::{Distribution, Normal};
 
@@ -43,7 +43,11 @@ pub struct StepOutcome {
 
 /// One merge scenario: the ego, up to `MAX_CARS` main-lane cars in id order (car k has id k + 2)
 /// with their hidden driver parameters, and the step counter.
-#[derive(Debug, Clone, Copy, PartialEq)]
+///
+/// It also caches the cars' order along the road (`order`), which makes the leader and
+/// neighbour searches O(n). The cache never decides a result: every use re-sorts it first (in
+/// linear time when it is current), so writing the public fields directly stays correct.
+#[derive(Debug, Clone, Copy)]
 pub struct Scenario {
     pub ego: Ego,
     pub n_cars: usize,
@@ -59,7 +63,34 @@ pub struct Scenario {
     pub desired_speed: [f64; MAX_CARS],
     /// decision steps taken in this episode
     pub t: u32,
+    /// car indices sorted by (s, index): a cache, see above
+    order: [u8; MAX_CARS],
 }
+
+impl PartialEq for Scenario {
+    /// Equal states: the ego, the step counter and the cars in id order (the cache is derived).
+    fn eq(&self, o: &Self) -> bool {
+        let n = self.n_cars;
+        self.ego == o.ego
+            && self.t == o.t
+            && n == o.n_cars
+            && self.car_s[..n] == o.car_s[..n]
+            && self.car_v[..n] == o.car_v[..n]
+            && self.car_a[..n] == o.car_a[..n]
+            && self.cooperation[..n] == o.cooperation[..n]
+            && self.desired_speed[..n] == o.desired_speed[..n]
+    }
+}
+
+const IDENTITY: [u8; MAX_CARS] = {
+    let mut o = [0u8; MAX_CARS];
+    let mut k = 0;
+    while k < MAX_CARS {
+        o[k] = k as u8;
+        k += 1;
+    }
+    o
+};
 
 /// Δs and v' of one step under constant acceleration, both clamped at 0 (spec 2.2 step 5).
 #[inline]
@@ -126,7 +157,24 @@ impl Scenario {
             cooperation: [0.0; MAX_CARS],
             desired_speed: [0.0; MAX_CARS],
             t: 0,
+            order: IDENTITY,
         }
+    }
+
+    /// The cars' indices sorted by (s, index), from the cache.
+    #[inline]
+    pub fn order(&self) -> [u8; MAX_CARS] {
+        let mut o = self.order;
+        Self::refresh(&mut o, &self.car_s, self.n_cars);
+        o
+    }
+
+    #[inline]
+    fn refresh(order: &mut [u8; MAX_CARS], s: &[f64; MAX_CARS], n: usize) {
+        if order[..n].iter().any(|&k| k as usize >= n) {
+            *order = IDENTITY;
+        }
+        sort_by_position(&s[..n], &mut order[..n]);
     }
 
     /// Append a car (the next id). Panics past `MAX_CARS`; callers validate first.
@@ -139,6 +187,8 @@ impl Scenario {
         self.cooperation[k] = cooperation;
         self.desired_speed[k] = desired_speed;
         self.n_cars += 1;
+        self.order = IDENTITY;
+        Self::refresh(&mut self.order, &self.car_s, self.n_cars);
     }
 
     /// Sample an initial state (spec 8.1): car count, slots without replacement, speeds,
@@ -165,6 +215,7 @@ impl Scenario {
             sc.car_v[k] = speed.sample(rng);
         }
         sc.n_cars = n;
+        Self::refresh(&mut sc.order, &sc.car_s, n);
         for k in 0..n {
             sc.desired_speed[k] = match cfg.desired_speed {
                 DesiredSpeed::Reference => {
@@ -232,13 +283,15 @@ impl Scenario {
     /// Accelerate, move and wrap every main-lane car from the current scene (spec 2.2 steps 4-6).
     fn traffic_step(&mut self, ego: EgoView, negative_gap: NegativeGap) {
         let n = self.n_cars;
+        Self::refresh(&mut self.order, &self.car_s, n);
         let mut acc = [0.0; MAX_CARS];
-        cidm_accelerations(
+        cidm_accelerations_sorted(
             ego,
             &self.car_s[..n],
             &self.car_v[..n],
             &self.cooperation[..n],
             &self.desired_speed[..n],
+            &self.order[..n],
             negative_gap,
             &mut acc[..n],
         );
@@ -248,6 +301,7 @@ impl Scenario {
             self.car_v[k] = v_new;
             self.car_a[k] = acc[k];
         }
+        Self::refresh(&mut self.order, &self.car_s, n);
     }
 
     /// One decision step with `action` in 1..=7 (spec 2.2, 4). Panics on an invalid action;
@@ -301,12 +355,13 @@ impl Scenario {
     /// Raw 15-value features (spec 6.2).
     pub fn features_raw(&self, observe_cooperation: bool) -> [f64; OBS_DIM] {
         let n = self.n_cars;
+        let order = self.order();
         features_raw(
             self.ego.lane,
             self.ego.s,
             self.ego.v,
             self.ego.a,
-            &self.car_s[..n],
+            neighbours_sorted(self.ego.lane, self.ego.s, &self.car_s[..n], &order[..n]),
             &self.car_v[..n],
             &self.cooperation[..n],
             observe_cooperation,

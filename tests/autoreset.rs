@@ -9,7 +9,10 @@ use coopmerge::vecenv::{Autoreset, Engine, EnvError, StepBatch, VecEnv};
 
 fn cfg() -> ScenarioConfig {
     // Episodes end by time-out after 3 steps under "keep" if nothing else happens first.
-    ScenarioConfig { time_limit: 3, ..ScenarioConfig::default() }
+    ScenarioConfig {
+        time_limit: 3,
+        ..ScenarioConfig::default()
+    }
 }
 
 fn obs_of(sc: &Scenario, cfg: &ScenarioConfig) -> Vec<f32> {
@@ -50,7 +53,8 @@ fn next_step_resets_on_the_following_step_and_ignores_its_action() {
     for engine in [Engine::Scalar, Engine::Batch] {
         let cfg = cfg();
         let run = |last_action: u8| {
-            let mut env = VecEnv::new(cfg.clone(), 2, engine, Autoreset::NextStep, Par::Seq).unwrap();
+            let mut env =
+                VecEnv::new(cfg.clone(), 2, engine, Autoreset::NextStep, Par::Seq).unwrap();
             let mut out = StepBatch::new(2);
             env.reset(8, &mut out).unwrap();
             for _ in 0..3 {
@@ -82,7 +86,10 @@ fn disabled_autoreset_requires_an_explicit_reset() {
             env.step(&[4, 4], &mut out).unwrap();
         }
         assert!(env.is_done(0) && env.is_done(1));
-        assert!(matches!(env.step(&[4, 4], &mut out), Err(EnvError::NeedsReset { env: 0 })));
+        assert!(matches!(
+            env.step(&[4, 4], &mut out),
+            Err(EnvError::NeedsReset { env: 0 })
+        ));
         env.reset_done(&mut out).unwrap();
         assert!(!env.is_done(0));
         assert_eq!(out.episode_length[0], 0);
@@ -104,9 +111,15 @@ fn episode_return_and_length_accumulate() {
     sc.ego.v = 5.0;
     env.set_scenario(0, &sc);
     env.step(&[4], &mut out).unwrap();
-    assert_eq!((out.reward[0], out.goal[0], out.terminated[0]), (0.0, false, false));
+    assert_eq!(
+        (out.reward[0], out.goal[0], out.terminated[0]),
+        (0.0, false, false)
+    );
     env.step(&[4], &mut out).unwrap();
-    assert_eq!((out.reward[0], out.goal[0], out.terminated[0]), (1.0, true, true));
+    assert_eq!(
+        (out.reward[0], out.goal[0], out.terminated[0]),
+        (1.0, true, true)
+    );
     assert_eq!((out.episode_length[0], out.episode_return[0]), (2, 1.0));
     assert!(out.has_final_obs[0]);
 }

@@ -7,7 +7,9 @@ use coopmerge::scene::SceneFile;
 use coopmerge::vecenv::{Autoreset, Engine, EnvError, StepBatch, VecEnv};
 
 fn config_error(text: &str) -> String {
-    ScenarioConfig::from_toml_str(text, "test.toml").unwrap_err().to_string()
+    ScenarioConfig::from_toml_str(text, "test.toml")
+        .unwrap_err()
+        .to_string()
 }
 
 #[test]
@@ -23,7 +25,10 @@ fn config_out_of_range_values_name_the_key() {
         ("max_cars = 17\n", "max_cars"),
         ("max_cars = 1\nmin_cars = 0\n", "max_cars"),
         ("cooperation = { constant = 1.5 }\n", "cooperation.constant"),
-        ("desired_speed = { constant = -1.0 }\n", "desired_speed.constant"),
+        (
+            "desired_speed = { constant = -1.0 }\n",
+            "desired_speed.constant",
+        ),
         ("initial_speed_std = -1.0\n", "initial_speed_std"),
         ("ego_initial_speed = -2.0\n", "ego_initial_speed"),
         ("burn_in_min = 30\n", "burn_in_min"),
@@ -49,12 +54,16 @@ fn config_file_round_trip_and_missing_file() {
     std::fs::write(&p, "min_cars = 5\nmax_cars = 12\ncooperation = \"grid\"\n").unwrap();
     let c = ScenarioConfig::load(&p).unwrap();
     assert_eq!((c.min_cars, c.max_cars), (5, 12));
-    let e = ScenarioConfig::load(&dir.path().join("absent.toml")).unwrap_err().to_string();
+    let e = ScenarioConfig::load(&dir.path().join("absent.toml"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("absent.toml"), "{e}");
 }
 
 fn scene_error(text: &str) -> String {
-    SceneFile::from_json(text, "scene.json").unwrap_err().to_string()
+    SceneFile::from_json(text, "scene.json")
+        .unwrap_err()
+        .to_string()
 }
 
 #[test]
@@ -64,12 +73,27 @@ fn scene_errors_name_the_field() {
     for (text, field) in [
         (r#"{"ego":{"lane":"merge","s":60.0,"v":5.0}}"#, "ego.s"),
         (r#"{"ego":{"lane":"main","s":10.0,"v":-1.0}}"#, "ego.v"),
-        (r#"{"ego":{"lane":"main","s":10.0,"v":1.0,"a":5.0}}"#, "ego.a"),
+        (
+            r#"{"ego":{"lane":"main","s":10.0,"v":1.0,"a":5.0}}"#,
+            "ego.a",
+        ),
         (r#"{"ego":{"lane":"ramp","s":10.0,"v":1.0}}"#, "ramp"),
-        (r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"cars":[{"s":85.0,"v":4.9,"cooperation":2.0,"desired_speed":5.0}]}"#, "cars[0].cooperation"),
-        (r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"cars":[{"s":85.0,"v":4.9,"desired_speed":5.0}]}"#, "cooperation"),
-        (r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"cars":[{"s":151.0,"v":4.9,"cooperation":1.0,"desired_speed":5.0}]}"#, "cars[0].s"),
-        (r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"speed":3}"#, "speed"),
+        (
+            r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"cars":[{"s":85.0,"v":4.9,"cooperation":2.0,"desired_speed":5.0}]}"#,
+            "cars[0].cooperation",
+        ),
+        (
+            r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"cars":[{"s":85.0,"v":4.9,"desired_speed":5.0}]}"#,
+            "cooperation",
+        ),
+        (
+            r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"cars":[{"s":151.0,"v":4.9,"cooperation":1.0,"desired_speed":5.0}]}"#,
+            "cars[0].s",
+        ),
+        (
+            r#"{"ego":{"lane":"main","s":10.0,"v":1.0},"speed":3}"#,
+            "speed",
+        ),
         (r#"{"ego":{"lane":"main","s":10.0,"v":1.0}"#, "EOF"),
     ] {
         let e = scene_error(text);
@@ -80,18 +104,58 @@ fn scene_errors_name_the_field() {
 #[test]
 fn env_rejects_misuse() {
     assert!(matches!(
-        VecEnv::new(ScenarioConfig::default(), 0, Engine::Batch, Autoreset::SameStep, Par::Seq),
+        VecEnv::new(
+            ScenarioConfig::default(),
+            0,
+            Engine::Batch,
+            Autoreset::SameStep,
+            Par::Seq
+        ),
         Err(EnvError::NoEnvs)
     ));
-    let bad = ScenarioConfig { max_cars: 40, ..ScenarioConfig::default() };
-    assert!(matches!(VecEnv::new(bad, 4, Engine::Batch, Autoreset::SameStep, Par::Seq), Err(EnvError::Config(_))));
-    let mut env = VecEnv::new(ScenarioConfig::default(), 4, Engine::Batch, Autoreset::SameStep, Par::Seq).unwrap();
+    let bad = ScenarioConfig {
+        max_cars: 40,
+        ..ScenarioConfig::default()
+    };
+    assert!(matches!(
+        VecEnv::new(bad, 4, Engine::Batch, Autoreset::SameStep, Par::Seq),
+        Err(EnvError::Config(_))
+    ));
+    let mut env = VecEnv::new(
+        ScenarioConfig::default(),
+        4,
+        Engine::Batch,
+        Autoreset::SameStep,
+        Par::Seq,
+    )
+    .unwrap();
     let mut out = StepBatch::new(4);
     env.reset(0, &mut out).unwrap();
-    assert!(matches!(env.step(&[4, 4, 4], &mut out), Err(EnvError::ShapeMismatch { expected: 4, got: 3 })));
-    assert!(matches!(env.step(&[4, 0, 4, 4], &mut out), Err(EnvError::InvalidAction { env: 1, action: 0 })));
-    assert!(matches!(env.step(&[4, 4, 4, 8], &mut out), Err(EnvError::InvalidAction { env: 3, action: 8 })));
+    assert!(matches!(
+        env.step(&[4, 4, 4], &mut out),
+        Err(EnvError::ShapeMismatch {
+            expected: 4,
+            got: 3
+        })
+    ));
+    assert!(matches!(
+        env.step(&[4, 0, 4, 4], &mut out),
+        Err(EnvError::InvalidAction { env: 1, action: 0 })
+    ));
+    assert!(matches!(
+        env.step(&[4, 4, 4, 8], &mut out),
+        Err(EnvError::InvalidAction { env: 3, action: 8 })
+    ));
     let mut small = StepBatch::new(2);
-    assert!(matches!(env.step(&[4; 4], &mut small), Err(EnvError::BatchSize { expected: 4, got: 2 })));
-    assert!(matches!(env.reset_with_seeds(&[1, 2], &mut out), Err(EnvError::ShapeMismatch { .. })));
+    assert!(matches!(
+        env.step(&[4; 4], &mut small),
+        Err(EnvError::BatchSize {
+            expected: 4,
+            got: 2
+        })
+    ));
+    assert!(matches!(
+        env.reset_with_seeds(&[1, 2], &mut out),
+        Err(EnvError::ShapeMismatch { .. })
+    ));
 }

@@ -4,7 +4,10 @@
 use std::process::Command;
 
 fn coopmerge(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coopmerge")).args(args).output().expect("run coopmerge")
+    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
+        .args(args)
+        .output()
+        .expect("run coopmerge")
 }
 
 fn t3_scene(dir: &std::path::Path) -> std::path::PathBuf {
@@ -22,10 +25,24 @@ fn rollout_prints_one_json_object_per_step() {
     let dir = tempfile::tempdir().unwrap();
     let scene = t3_scene(dir.path());
     let actions = vec!["7"; 40].join(",");
-    let out = coopmerge(&["rollout", "--scene", scene.to_str().unwrap(), "--actions", &actions, "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let lines: Vec<serde_json::Value> =
-        String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let out = coopmerge(&[
+        "rollout",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--actions",
+        &actions,
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(lines[0]["step"], 0);
     assert_eq!(lines[0]["obs"].as_array().unwrap().len(), 15);
     // Appendix A: goal at step 26, car 2 yields at -2 in step 1.
@@ -50,7 +67,16 @@ fn rollout_stops_when_actions_run_out_and_supports_policies() {
     let s = scene.to_str().unwrap();
     let out = coopmerge(&["rollout", "--scene", s, "--actions", "7,7,4", "--json"]);
     assert_eq!(String::from_utf8(out.stdout).unwrap().lines().count(), 4);
-    let out = coopmerge(&["rollout", "--scene", s, "--policy", "random", "--max-steps", "5", "--json"]);
+    let out = coopmerge(&[
+        "rollout",
+        "--scene",
+        s,
+        "--policy",
+        "random",
+        "--max-steps",
+        "5",
+        "--json",
+    ]);
     assert!(out.status.success());
     assert!(String::from_utf8(out.stdout).unwrap().lines().count() <= 6);
     let out = coopmerge(&["rollout", "--scene", s, "--policy", "keep"]);
@@ -63,28 +89,69 @@ fn rollout_rejects_bad_input_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.json");
     std::fs::write(&bad, r#"{"ego":{"lane":"merge","s":35.0,"v":5.0},"cars":[{"s":85.0,"v":-4.9,"cooperation":1.0,"desired_speed":5.0}]}"#).unwrap();
-    let out = coopmerge(&["rollout", "--scene", bad.to_str().unwrap(), "--actions", "4"]);
+    let out = coopmerge(&[
+        "rollout",
+        "--scene",
+        bad.to_str().unwrap(),
+        "--actions",
+        "4",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cars[0].v"));
     let scene = t3_scene(dir.path());
-    let out = coopmerge(&["rollout", "--scene", scene.to_str().unwrap(), "--actions", "4,9"]);
+    let out = coopmerge(&[
+        "rollout",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--actions",
+        "4,9",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("entry 2 is 9"));
-    let out = coopmerge(&["rollout", "--scene", dir.path().join("none.json").to_str().unwrap(), "--actions", "4"]);
+    let out = coopmerge(&[
+        "rollout",
+        "--scene",
+        dir.path().join("none.json").to_str().unwrap(),
+        "--actions",
+        "4",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("none.json"));
 }
 
 #[test]
 fn eval_json_is_identical_for_any_thread_count() {
-    let args = ["eval", "--policy", "random", "--traffic", "dense", "--episodes", "200", "--seed", "3", "--json"];
+    let args = [
+        "eval",
+        "--policy",
+        "random",
+        "--traffic",
+        "dense",
+        "--episodes",
+        "200",
+        "--seed",
+        "3",
+        "--json",
+    ];
     let one = coopmerge(&[&args[..], &["--threads", "1"]].concat());
     let two = coopmerge(&[&args[..], &["--threads", "2"]].concat());
-    assert!(one.status.success(), "{}", String::from_utf8_lossy(&one.stderr));
+    assert!(
+        one.status.success(),
+        "{}",
+        String::from_utf8_lossy(&one.stderr)
+    );
     assert_eq!(one.stdout, two.stdout);
     let v: serde_json::Value = serde_json::from_slice(&one.stdout).unwrap();
     assert_eq!(v["episodes"], 200);
-    for key in ["collision_pct", "avg_steps", "timeout_pct", "avg_steps_success", "collision_pct_ci95", "timeout_pct_ci95", "avg_steps_ci95"] {
+    for key in [
+        "collision_pct",
+        "avg_steps",
+        "timeout_pct",
+        "avg_steps_success",
+        "collision_pct_ci95",
+        "timeout_pct_ci95",
+        "avg_steps_ci95",
+    ] {
         assert!(!v[key].is_null(), "missing {key}");
     }
     let c = v["collision_pct"].as_f64().unwrap();
@@ -97,7 +164,15 @@ fn eval_rejects_a_bad_config_file() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c.toml");
     std::fs::write(&p, "max_cars = 99\n").unwrap();
-    let out = coopmerge(&["eval", "--policy", "keep", "--episodes", "3", "--config", p.to_str().unwrap()]);
+    let out = coopmerge(&[
+        "eval",
+        "--policy",
+        "keep",
+        "--episodes",
+        "3",
+        "--config",
+        p.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("max_cars"));
 }
@@ -105,8 +180,26 @@ fn eval_rejects_a_bad_config_file() {
 #[test]
 fn bench_env_prints_json() {
     for engine in ["scalar", "batch"] {
-        let out = coopmerge(&["bench", "env", "--engine", engine, "--envs", "16", "--steps", "20", "--threads", "2", "--traffic", "dense", "--json"]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let out = coopmerge(&[
+            "bench",
+            "env",
+            "--engine",
+            engine,
+            "--envs",
+            "16",
+            "--steps",
+            "20",
+            "--threads",
+            "2",
+            "--traffic",
+            "dense",
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
         assert_eq!(v["env_steps"], 320);
@@ -115,7 +208,13 @@ fn bench_env_prints_json() {
 
 #[test]
 fn every_subcommand_has_help() {
-    for args in [vec!["--help"], vec!["rollout", "--help"], vec!["eval", "--help"], vec!["bench", "--help"], vec!["bench", "env", "--help"]] {
+    for args in [
+        vec!["--help"],
+        vec!["rollout", "--help"],
+        vec!["eval", "--help"],
+        vec!["bench", "--help"],
+        vec!["bench", "env", "--help"],
+    ] {
         let out = coopmerge(&args);
         assert!(out.status.success());
         assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"));

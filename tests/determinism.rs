@@ -11,10 +11,19 @@ use rand::RngExt;
 /// Obs of the first `keep` envs over `steps` steps; env i's actions come from stream (99, i).
 fn trace(engine: Engine, n_envs: usize, keep: usize, threads: usize, steps: usize) -> Vec<u32> {
     let cfg = ScenarioConfig::with_traffic(Traffic::Dense);
-    let mut env = VecEnv::new(cfg, n_envs, engine, Autoreset::SameStep, Par::threads(threads)).unwrap();
+    let mut env = VecEnv::new(
+        cfg,
+        n_envs,
+        engine,
+        Autoreset::SameStep,
+        Par::threads(threads),
+    )
+    .unwrap();
     let mut out = StepBatch::new(n_envs);
     env.reset(5, &mut out).unwrap();
-    let mut rngs: Vec<_> = (0..n_envs).map(|i| stream(99, i as u64, Domain::Policy)).collect();
+    let mut rngs: Vec<_> = (0..n_envs)
+        .map(|i| stream(99, i as u64, Domain::Policy))
+        .collect();
     let mut actions = vec![4u8; n_envs];
     let mut t = Vec::new();
     for _ in 0..steps {
@@ -31,8 +40,14 @@ fn trace(engine: Engine, n_envs: usize, keep: usize, threads: usize, steps: usiz
 
 #[test]
 fn results_do_not_depend_on_threads() {
-    assert_eq!(trace(Engine::Batch, 64, 64, 1, 200), trace(Engine::Batch, 64, 64, 2, 200));
-    assert_eq!(trace(Engine::Scalar, 64, 64, 1, 200), trace(Engine::Scalar, 64, 64, 2, 200));
+    assert_eq!(
+        trace(Engine::Batch, 64, 64, 1, 200),
+        trace(Engine::Batch, 64, 64, 2, 200)
+    );
+    assert_eq!(
+        trace(Engine::Scalar, 64, 64, 1, 200),
+        trace(Engine::Scalar, 64, 64, 2, 200)
+    );
 }
 
 #[test]
@@ -60,9 +75,30 @@ fn reset_with_the_same_seed_repeats_the_run() {
 #[test]
 fn evaluation_does_not_depend_on_threads() {
     let cfg = ScenarioConfig::with_traffic(Traffic::Mixed);
-    let a = summarise(&evaluate_baseline(&cfg, BaselinePolicy::Random, 300, 7, Par::Seq, &|_| {}));
-    let b = summarise(&evaluate_baseline(&cfg, BaselinePolicy::Random, 300, 7, Par::threads(2), &|_| {}));
+    let a = summarise(&evaluate_baseline(
+        &cfg,
+        BaselinePolicy::Random,
+        300,
+        7,
+        Par::Seq,
+        &|_| {},
+    ));
+    let b = summarise(&evaluate_baseline(
+        &cfg,
+        BaselinePolicy::Random,
+        300,
+        7,
+        Par::threads(2),
+        &|_| {},
+    ));
     assert_eq!(a, b);
-    let c = summarise(&evaluate_baseline(&cfg, BaselinePolicy::Random, 300, 8, Par::Seq, &|_| {}));
+    let c = summarise(&evaluate_baseline(
+        &cfg,
+        BaselinePolicy::Random,
+        300,
+        8,
+        Par::Seq,
+        &|_| {},
+    ));
     assert_ne!(a, c);
 }

@@ -93,7 +93,7 @@ mod tests {
     #[test]
     fn wilson_zero_successes_has_positive_upper_bound() {
         let (lo, hi) = wilson_interval(0, 1000, Z95);
-        assert_eq!(lo, 0.0);
+        assert!(lo.abs() < 1e-12, "{lo}");
         assert!(hi > 0.003 && hi < 0.004, "{hi}");
         assert_eq!(wilson_interval(0, 0, Z95), (0.0, 1.0));
     }

@@ -1,0 +1,83 @@
+//! The scalar engine's O(n) leader and neighbour searches over the cars sorted by position give
+//! bit for bit the results of the spec's literal O(n²) scans (spec 5.2, 6.1), including every
+//! tie rule: equal positions, distinct positions whose rounded distances tie, the ego winning
+//! ties, cars at the ring's ends.
+
+use coopmerge::cidm::{cidm_accelerations, cidm_accelerations_sorted, sort_by_position, EgoView};
+use coopmerge::config::NegativeGap;
+use coopmerge::geometry::Lane;
+use coopmerge::observation::{neighbours, neighbours_sorted};
+use proptest::prelude::*;
+
+/// Positions drawn from a small pool (so exact ties are common), nudged by a few ulps (so
+/// rounded-distance ties between distinct positions occur too).
+fn positions() -> impl Strategy<Value = Vec<f64>> {
+    let pool = prop::sample::select(vec![
+        0.0,
+        0.1,
+        1.0 / 3.0,
+        2.5,
+        12.0,
+        50.0,
+        96.0,
+        99.9,
+        100.0,
+        100.0 + 1e-13,
+        120.0,
+        147.9,
+    ]);
+    prop::collection::vec((pool, 0u64..4), 0..=16).prop_map(|v| {
+        v.into_iter()
+            .map(|(s, ulps)| (0..ulps).fold(s, |x: f64, _| x.next_up()))
+            .collect()
+    })
+}
+
+fn ego() -> impl Strategy<Value = EgoView> {
+    prop_oneof![
+        Just(EgoView::Absent),
+        (0.0..49.99f64, 0.0..8.0f64).prop_map(|(s, v)| EgoView::Merge { s, v }),
+        (
+            prop::sample::select(vec![0.0, 2.5, 50.0, 100.0, 120.0, 147.9]),
+            0.0..8.0f64
+        )
+            .prop_map(|(s, v)| EgoView::Main { s, v }),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(3000))]
+
+    #[test]
+    fn sorted_cidm_equals_literal(s in positions(), ego in ego(), seed in any::<u64>(), brake in any::<bool>()) {
+        let n = s.len();
+        let v: Vec<f64> = (0..n).map(|k| ((seed >> (k % 60)) & 7) as f64 * 0.75).collect();
+        let c: Vec<f64> = (0..n).map(|k| ((seed >> ((k + 3) % 60)) & 1) as f64).collect();
+        let vd: Vec<f64> = (0..n).map(|k| 4.0 + ((seed >> ((k + 7) % 60)) % 3) as f64).collect();
+        let neg = if brake { NegativeGap::Brake } else { NegativeGap::Formula };
+        let mut order: Vec<u8> = (0..n as u8).rev().collect();
+        sort_by_position(&s, &mut order);
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        cidm_accelerations(ego, &s, &v, &c, &vd, neg, &mut a);
+        cidm_accelerations_sorted(ego, &s, &v, &c, &vd, &order, neg, &mut b);
+        let (ab, bb): (Vec<u64>, Vec<u64>) = (a.iter().map(|x| x.to_bits()).collect(), b.iter().map(|x| x.to_bits()).collect());
+        prop_assert_eq!(ab, bb);
+    }
+
+    #[test]
+    fn sorted_neighbours_equal_literal(s in positions(), lane in prop::bool::ANY, ego_s in prop::sample::select(vec![0.0f64, 10.0, 38.0, 49.0, 96.0, 100.0, 100.0 + 1e-13, 130.0])) {
+        let lane = if lane { Lane::Main } else { Lane::Merge };
+        let ego_s = if lane == Lane::Merge { ego_s.min(49.0) } else { ego_s };
+        let mut order: Vec<u8> = (0..s.len() as u8).collect();
+        sort_by_position(&s, &mut order);
+        prop_assert_eq!(neighbours(lane, ego_s, &s), neighbours_sorted(lane, ego_s, &s, &order));
+    }
+}
+
+#[test]
+fn sort_orders_by_position_then_index() {
+    let s = [5.0, 1.0, 5.0, 0.0];
+    let mut order = [3u8, 2, 1, 0];
+    sort_by_position(&s, &mut order);
+    assert_eq!(order, [3, 1, 0, 2]);
+}
