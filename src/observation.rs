@@ -30,6 +30,25 @@ pub const NORMALISERS: [f64; OBS_DIM] = [
     1.0,
 ];
 
+/// Names of the 15 observation slots, in order (the per-env observation description).
+pub const OBS_NAMES: [&str; OBS_DIM] = [
+    "ego_dist_to_merge",
+    "ego_speed",
+    "ego_acceleration",
+    "front_distance",
+    "front_speed",
+    "front_cooperation",
+    "fore_main_distance",
+    "fore_main_speed",
+    "fore_main_cooperation",
+    "rear_main_distance",
+    "rear_main_speed",
+    "rear_main_cooperation",
+    "merge_distance",
+    "merge_speed",
+    "merge_cooperation",
+];
+
 /// Neighbour roles in layout order; role r occupies raw slots 3 + 3r .. 3 + 3r + 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {

@@ -395,28 +395,23 @@ impl VecEnv {
         GS: Fn(&mut ScalarSlot, OutView<'_>) + Sync,
         GB: Fn(&mut BatchChunk, OutView<'_>) + Sync,
     {
+        // A task is at least ~100 µs of work: waking the pool for less costs more than it saves.
+        const MIN_SLOTS_PER_TASK: usize = 256;
+        const MIN_CHUNKS_PER_TASK: usize = 32;
         let threads = self.par.n_threads();
-        match (&mut self.state, &self.pool) {
-            (State::Scalar(slots), pool) => {
-                let grain = if pool.is_some() {
-                    (slots.len() / (threads * 8)).max(16)
-                } else {
-                    usize::MAX
-                };
-                match pool {
-                    Some(p) => p.install(|| run_units(slots, 1, view, grain, &gs)),
-                    None => run_units(slots, 1, view, grain, &gs),
+        match &mut self.state {
+            State::Scalar(slots) => {
+                let grain = (slots.len() / (threads * 4)).max(MIN_SLOTS_PER_TASK);
+                match &self.pool {
+                    Some(p) if slots.len() > grain => p.install(|| run_units(slots, 1, view, grain, &gs)),
+                    _ => run_units(slots, 1, view, usize::MAX, &gs),
                 }
             }
-            (State::Batch(chunks), pool) => {
-                let grain = if pool.is_some() {
-                    (chunks.len() / (threads * 8)).max(4)
-                } else {
-                    usize::MAX
-                };
-                match pool {
-                    Some(p) => p.install(|| run_units(chunks, LANES, view, grain, &gb)),
-                    None => run_units(chunks, LANES, view, grain, &gb),
+            State::Batch(chunks) => {
+                let grain = (chunks.len() / (threads * 4)).max(MIN_CHUNKS_PER_TASK);
+                match &self.pool {
+                    Some(p) if chunks.len() > grain => p.install(|| run_units(chunks, LANES, view, grain, &gb)),
+                    _ => run_units(chunks, LANES, view, usize::MAX, &gb),
                 }
             }
         }

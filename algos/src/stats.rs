@@ -19,7 +19,10 @@ pub fn wilson_interval(successes: u64, n: u64, z: f64) -> (f64, f64) {
     let denom = 1.0 + z2 / n_f;
     let centre = (p + z2 / (2.0 * n_f)) / denom;
     let half = z * ((p * (1.0 - p) / n_f + z2 / (4.0 * n_f * n_f)).sqrt()) / denom;
-    ((centre - half).max(0.0), (centre + half).min(1.0))
+    // The bounds are exactly 0 and 1 at the extremes; the formula leaves rounding dust there.
+    let lo = if successes == 0 { 0.0 } else { (centre - half).max(0.0) };
+    let hi = if successes == n { 1.0 } else { (centre + half).min(1.0) };
+    (lo, hi)
 }
 
 /// Mean, sample standard deviation and 95 % interval half-width of a sample.
@@ -93,7 +96,7 @@ mod tests {
     #[test]
     fn wilson_zero_successes_has_positive_upper_bound() {
         let (lo, hi) = wilson_interval(0, 1000, Z95);
-        assert!(lo.abs() < 1e-12, "{lo}");
+        assert_eq!(lo, 0.0);
         assert!(hi > 0.003 && hi < 0.004, "{hi}");
         assert_eq!(wilson_interval(0, 0, Z95), (0.0, 1.0));
     }

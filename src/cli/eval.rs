@@ -31,6 +31,7 @@ pub struct EvalArgs {
 
 #[derive(Serialize)]
 struct Report<'a> {
+    scenario: &'static str,
     #[serde(flatten)]
     summary: &'a coopmerge::eval::EvalSummary,
     policy: BaselinePolicy,
@@ -57,6 +58,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let s = summarise(&eps);
     if a.json {
         let r = Report {
+            scenario: coopmerge::config::SCENARIO_ID,
             summary: &s,
             policy: a.policy,
             seed: a.seed,

@@ -11,6 +11,8 @@ pub struct Progress {
     label: String,
     start: Instant,
     last_logged: AtomicUsize,
+    /// milliseconds since `start` of the last plain line
+    last_ms: AtomicUsize,
 }
 
 impl Progress {
@@ -35,6 +37,7 @@ impl Progress {
             label: label.to_string(),
             start: Instant::now(),
             last_logged: AtomicUsize::new(last),
+            last_ms: AtomicUsize::new(0),
         }
     }
 
@@ -43,22 +46,17 @@ impl Progress {
             b.set_position(done as u64);
             return;
         }
-        // Plain lines at every 10 %.
+        // Plain lines at every 10 %, at most one per 5 s, so quick runs stay quiet.
         let tenth = (self.total / 10).max(1);
         let last = self.last_logged.load(Ordering::Relaxed);
+        let now_ms = self.start.elapsed().as_millis() as usize;
         if last != usize::MAX
             && done >= last + tenth
-            && self
-                .last_logged
-                .compare_exchange(last, done, Ordering::Relaxed, Ordering::Relaxed)
-                .is_ok()
+            && now_ms >= self.last_ms.load(Ordering::Relaxed) + 5000
+            && self.last_logged.compare_exchange(last, done, Ordering::Relaxed, Ordering::Relaxed).is_ok()
         {
-            eprintln!(
-                "{}: {done}/{} ({:.1} s)",
-                self.label,
-                self.total,
-                self.start.elapsed().as_secs_f64()
-            );
+            self.last_ms.store(now_ms, Ordering::Relaxed);
+            eprintln!("{}: {done}/{} ({:.1} s)", self.label, self.total, now_ms as f64 / 1000.0);
         }
     }
 
