@@ -403,14 +403,18 @@ impl VecEnv {
             State::Scalar(slots) => {
                 let grain = (slots.len() / (threads * 4)).max(MIN_SLOTS_PER_TASK);
                 match &self.pool {
-                    Some(p) if slots.len() > grain => p.install(|| run_units(slots, 1, view, grain, &gs)),
+                    Some(p) if slots.len() > grain => {
+                        p.install(|| run_units(slots, 1, view, grain, &gs))
+                    }
                     _ => run_units(slots, 1, view, usize::MAX, &gs),
                 }
             }
             State::Batch(chunks) => {
                 let grain = (chunks.len() / (threads * 4)).max(MIN_CHUNKS_PER_TASK);
                 match &self.pool {
-                    Some(p) if chunks.len() > grain => p.install(|| run_units(chunks, LANES, view, grain, &gb)),
+                    Some(p) if chunks.len() > grain => {
+                        p.install(|| run_units(chunks, LANES, view, grain, &gb))
+                    }
                     _ => run_units(chunks, LANES, view, usize::MAX, &gb),
                 }
             }

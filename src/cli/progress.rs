@@ -53,10 +53,18 @@ impl Progress {
         if last != usize::MAX
             && done >= last + tenth
             && now_ms >= self.last_ms.load(Ordering::Relaxed) + 5000
-            && self.last_logged.compare_exchange(last, done, Ordering::Relaxed, Ordering::Relaxed).is_ok()
+            && self
+                .last_logged
+                .compare_exchange(last, done, Ordering::Relaxed, Ordering::Relaxed)
+                .is_ok()
         {
             self.last_ms.store(now_ms, Ordering::Relaxed);
-            eprintln!("{}: {done}/{} ({:.1} s)", self.label, self.total, now_ms as f64 / 1000.0);
+            eprintln!(
+                "{}: {done}/{} ({:.1} s)",
+                self.label,
+                self.total,
+                now_ms as f64 / 1000.0
+            );
         }
     }
 
