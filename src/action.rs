@@ -55,14 +55,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn action_map_conformance_spec_12_4_1() {
-        assert_eq!(action_map(3.0, 6), 3.5);
-        assert_eq!(action_map(3.0, 5), 3.5);
-        assert_eq!(action_map(3.0, 1), -4.0);
-        assert_eq!(action_map(3.0, 7), 0.0);
-        assert_eq!(action_map(3.0, 2), 2.0);
-        assert_eq!(action_map(-3.8, 2), -4.0);
+    fn keep_and_small_jerks_are_exact() {
+        // The spec 12.4.1 cases live in tests/spec_conformance.rs.
         assert_eq!(action_map(1.25, KEEP), 1.25);
+        assert!(is_valid(7) && !is_valid(0) && !is_valid(8));
         assert_eq!(action_map(0.0, 3), -0.5);
     }
 }

@@ -130,21 +130,16 @@ pub fn cidm_accelerations(
             // Front-most car: centre-to-centre headway over the 150 m ring.
             (RING_LENGTH - s_i + ring_s, ring_v)
         };
-        let a_idm = idm_acceleration(v[i], v_oth, g, desired_speed[i], negative_gap);
-        out[i] = match merging {
-            Some((s_b, v_b, ttm_b)) => cidm_merge(
-                a_idm,
-                s_i,
-                v[i],
-                cooperation[i],
-                desired_speed[i],
-                s_b,
-                v_b,
-                ttm_b,
-                negative_gap,
-            ),
-            None => a_idm,
-        };
+        out[i] = car_acceleration(
+            g,
+            v_oth,
+            s_i,
+            v[i],
+            cooperation[i],
+            desired_speed[i],
+            merging,
+            negative_gap,
+        );
     }
 }
 
@@ -246,21 +241,49 @@ pub fn cidm_accelerations_sorted(
             (_, Some((d, j))) => (d - CAR_LENGTH, v[j]),
             (_, None) => (RING_LENGTH - s_i + ring_s, ring_v),
         };
-        let a_idm = idm_acceleration(v[i], v_oth, g, desired_speed[i], negative_gap);
-        out[i] = match merging {
-            Some((s_b, v_b, ttm_b)) => cidm_merge(
-                a_idm,
-                s_i,
-                v[i],
-                cooperation[i],
-                desired_speed[i],
-                s_b,
-                v_b,
-                ttm_b,
-                negative_gap,
-            ),
-            None => a_idm,
-        };
+        out[i] = car_acceleration(
+            g,
+            v_oth,
+            s_i,
+            v[i],
+            cooperation[i],
+            desired_speed[i],
+            merging,
+            negative_gap,
+        );
+    }
+}
+
+/// The merging vehicle as the C-IDM sees it: ramp s, speed, time to merge (None outside the gate).
+type Merging = Option<(f64, f64, f64)>;
+
+/// IDM to the leader (headway `g`, speed `v_oth`), then the yielding rule.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn car_acceleration(
+    g: f64,
+    v_oth: f64,
+    s_i: f64,
+    v_i: f64,
+    cooperation: f64,
+    desired_speed: f64,
+    merging: Merging,
+    negative_gap: NegativeGap,
+) -> f64 {
+    let a_idm = idm_acceleration(v_i, v_oth, g, desired_speed, negative_gap);
+    match merging {
+        Some((s_b, v_b, ttm_b)) => cidm_merge(
+            a_idm,
+            s_i,
+            v_i,
+            cooperation,
+            desired_speed,
+            s_b,
+            v_b,
+            ttm_b,
+            negative_gap,
+        ),
+        None => a_idm,
     }
 }
 
