@@ -122,6 +122,10 @@ pub struct ScenarioConfig {
     pub observe_cooperation: bool,
     /// IDM behaviour for a negative headway
     pub idm_negative_gap: NegativeGap,
+    /// belief over the drivers' cooperation levels in the observation (belief RL); none when
+    /// absent (`[belief]` table in TOML)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub belief: Option<crate::belief::BeliefConfig>,
 }
 
 impl Default for ScenarioConfig {
@@ -141,6 +145,7 @@ impl Default for ScenarioConfig {
             collision_reward: -1.0,
             observe_cooperation: false,
             idm_negative_gap: NegativeGap::Formula,
+            belief: None,
         }
     }
 }
@@ -252,6 +257,15 @@ impl ScenarioConfig {
                 self.time_limit,
                 "must be in [1, 1000000] steps",
             ));
+        }
+        if let Some(b) = &self.belief {
+            if !(2..=101).contains(&b.grid_points) {
+                return Err(out_of_range(
+                    "belief.grid_points",
+                    b.grid_points,
+                    "must be in [2, 101]",
+                ));
+            }
         }
         finite("goal_reward", self.goal_reward)?;
         finite("collision_reward", self.collision_reward)?;

@@ -4,7 +4,9 @@
 //! stream (seed, e), so the result is the same for any thread count.
 
 use crate::action::{KEEP, N_ACTIONS};
-use crate::config::ScenarioConfig;
+use crate::belief::Belief;
+use crate::config::{ScenarioConfig, MAX_CARS};
+use crate::observation::neighbours_sorted;
 use crate::par::Par;
 use crate::rng::{stream, Domain};
 use crate::scenario::Scenario;
@@ -31,9 +33,26 @@ pub struct EpisodeStats {
     pub goal: bool,
     pub timeout: bool,
     pub ret: f64,
+    pub filter: FilterStats,
 }
 
-/// Run one episode of `policy` from `sc`, using `rng` for random actions.
+/// Belief-filter accuracy counts: each (step, neighbour car) pair once the car has been one of
+/// the ego's four neighbours for at least `FILTER_WARMUP_STEPS` steps.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FilterStats {
+    /// pairs judged
+    pub judged: u64,
+    /// pairs where estimate > 0.5 agrees with c > 0.5
+    pub correct: u64,
+    /// sum of |estimate - c| over the judged pairs
+    pub abs_error: f64,
+}
+
+/// Steps a car must have been observed before its estimate is judged.
+pub const FILTER_WARMUP_STEPS: u32 = 5;
+
+/// Run one episode of `policy` from `sc`, using `rng` for random actions; with `cfg.belief`
+/// the filter runs along and its accuracy is counted.
 pub fn run_episode(
     mut sc: Scenario,
     cfg: &ScenarioConfig,
@@ -41,13 +60,38 @@ pub fn run_episode(
     rng: &mut crate::rng::Rng,
 ) -> EpisodeStats {
     let mut ret = 0.0;
+    let mut belief = cfg.belief.as_ref().map(Belief::new);
+    let mut seen = [0u32; MAX_CARS];
+    let mut filter = FilterStats::default();
     loop {
         let action = match policy {
             BaselinePolicy::Keep => KEEP,
             BaselinePolicy::Random => rng.random_range(1..=N_ACTIONS as u8),
         };
+        let prev = sc;
         let o = sc.step(action, cfg);
         ret += o.reward;
+        if let Some(b) = &mut belief {
+            b.update(&prev, action, &sc, cfg);
+            let n = sc.n_cars;
+            let order = sc.order();
+            let mut observed = [false; MAX_CARS];
+            for (k, _) in neighbours_sorted(sc.ego.lane, sc.ego.s, &sc.car_s[..n], &order[..n])
+                .into_iter()
+                .flatten()
+            {
+                observed[k] = true;
+            }
+            for k in (0..n).filter(|&k| observed[k]) {
+                seen[k] += 1;
+                if seen[k] >= FILTER_WARMUP_STEPS {
+                    let (est, c) = (b.estimate(k), sc.cooperation[k]);
+                    filter.judged += 1;
+                    filter.correct += ((est > 0.5) == (c > 0.5)) as u64;
+                    filter.abs_error += (est - c).abs();
+                }
+            }
+        }
         if o.terminated || o.truncated {
             return EpisodeStats {
                 steps: sc.t,
@@ -55,6 +99,7 @@ pub fn run_episode(
                 goal: o.goal,
                 timeout: sc.t >= cfg.time_limit,
                 ret,
+                filter,
             };
         }
     }
@@ -75,6 +120,16 @@ pub struct EvalSummary {
     pub success_pct_ci95: [f64; 2],
     pub avg_steps_ci95: [f64; 2],
     pub avg_steps_success_ci95: [f64; 2],
+    /// belief filter: share of judged (step, neighbour) pairs whose estimate > 0.5 matches
+    /// c > 0.5, in % (only with a belief filter)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub filter_accuracy_pct: Option<f64>,
+    /// belief filter: mean |estimate - c| over the judged pairs
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub filter_mae: Option<f64>,
+    /// belief filter: number of judged pairs
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub filter_judged: Option<u64>,
 }
 
 fn pct_interval(k: usize, n: usize) -> [f64; 2] {
@@ -101,6 +156,10 @@ pub fn summarise(eps: &[EpisodeStats]) -> EvalSummary {
         .collect();
     let (avg_steps, avg_steps_ci95) = mean_ci(&steps);
     let (avg_steps_success, avg_steps_success_ci95) = mean_ci(&steps_success);
+    let judged: u64 = eps.iter().map(|e| e.filter.judged).sum();
+    let correct: u64 = eps.iter().map(|e| e.filter.correct).sum();
+    let abs_error: f64 = eps.iter().map(|e| e.filter.abs_error).sum();
+    let with_filter = |x: f64| (judged > 0).then_some(x);
     let pct = |k: usize| {
         if n == 0 {
             f64::NAN
@@ -121,6 +180,9 @@ pub fn summarise(eps: &[EpisodeStats]) -> EvalSummary {
         success_pct_ci95: pct_interval(goals, n),
         avg_steps_ci95,
         avg_steps_success_ci95,
+        filter_accuracy_pct: with_filter(100.0 * correct as f64 / judged.max(1) as f64),
+        filter_mae: with_filter(abs_error / judged.max(1) as f64),
+        filter_judged: (judged > 0).then_some(judged),
     }
 }
 

@@ -16,6 +16,7 @@
 
 pub mod action;
 pub mod batch;
+pub mod belief;
 pub mod cidm;
 pub mod collision;
 pub mod config;

@@ -280,6 +280,25 @@ impl Scenario {
         }
     }
 
+    /// The C-IDM accelerations every car would take from the current scene (spec 5), with the
+    /// ego as it is now.
+    pub fn accelerations(&self, negative_gap: NegativeGap) -> [f64; MAX_CARS] {
+        let n = self.n_cars;
+        let order = self.order();
+        let mut acc = [0.0; MAX_CARS];
+        cidm_accelerations_sorted(
+            self.ego_view(),
+            &self.car_s[..n],
+            &self.car_v[..n],
+            &self.cooperation[..n],
+            &self.desired_speed[..n],
+            &order[..n],
+            negative_gap,
+            &mut acc[..n],
+        );
+        acc
+    }
+
     /// Accelerate, move and wrap every main-lane car from the current scene (spec 2.2 steps 4-6).
     fn traffic_step(&mut self, ego: EgoView, negative_gap: NegativeGap) {
         let n = self.n_cars;

@@ -5,6 +5,7 @@
 //! `step` writes into a caller-owned `StepBatch` and allocates nothing.
 
 use crate::batch::Chunk;
+use crate::belief::Belief;
 use crate::config::{ConfigError, ScenarioConfig};
 use crate::observation::OBS_DIM;
 use crate::par::Par;
@@ -247,14 +248,17 @@ struct Book {
     ret: f64,
     /// episode over, waiting for a reset
     done: bool,
+    /// the ego's belief over the cooperation levels, when the env tracks one
+    belief: Option<Belief>,
 }
 
 impl Book {
-    fn new(rng: Rng) -> Self {
+    fn new(rng: Rng, cfg: &ScenarioConfig) -> Self {
         Book {
             rng,
             ret: 0.0,
             done: false,
+            belief: cfg.belief.as_ref().map(Belief::new),
         }
     }
 
@@ -262,7 +266,29 @@ impl Book {
     fn fresh(&mut self, cfg: &ScenarioConfig) -> Scenario {
         self.ret = 0.0;
         self.done = false;
+        if let Some(b) = &mut self.belief {
+            b.reset();
+        }
         Scenario::sample(cfg, &mut self.rng)
+    }
+
+    /// Write the observation of `sc` (with the belief encoded, if any) into `row`.
+    fn observe(&self, sc: &Scenario, cfg: &ScenarioConfig, row: &mut [f32]) {
+        sc.observe(cfg.observe_cooperation, row);
+        self.encode(sc, cfg, row);
+    }
+
+    fn encode(&self, sc: &Scenario, cfg: &ScenarioConfig, row: &mut [f32]) {
+        if let (Some(b), Some(bc)) = (&self.belief, &cfg.belief) {
+            b.encode(sc, bc.encoding, row);
+        }
+    }
+
+    /// Belief update after the transition prev --action--> next.
+    fn update(&mut self, prev: &Scenario, action: u8, next: &Scenario, cfg: &ScenarioConfig) {
+        if let Some(b) = &mut self.belief {
+            b.update(prev, action, next, cfg);
+        }
     }
 }
 
@@ -337,7 +363,7 @@ impl VecEnv {
         if n_envs == 0 {
             return Err(EnvError::NoEnvs);
         }
-        let book = |i: usize| Book::new(stream(0, i as u64, Domain::Scenario));
+        let book = |i: usize| Book::new(stream(0, i as u64, Domain::Scenario), &cfg);
         let state = match engine {
             Engine::Scalar => State::Scalar(
                 (0..n_envs)
@@ -505,14 +531,13 @@ impl VecEnv {
 
     fn reset_masked(&mut self, mask: &[u8], out: &mut StepBatch) {
         let cfg = self.cfg.clone();
-        let oc = cfg.observe_cooperation;
         let view = out.view(mask);
         self.dispatch(
             view,
             |slot, mut v| {
                 if v.actions[0] != 0 {
                     slot.sc = slot.book.fresh(&cfg);
-                    slot.sc.observe(oc, v.obs_row(0));
+                    slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
                     v.clear(0);
                 }
             },
@@ -521,7 +546,7 @@ impl VecEnv {
                     if v.actions[l] != 0 {
                         let sc = bc.books[l].fresh(&cfg);
                         bc.chunk.write_lane(l, &sc);
-                        sc.observe(oc, v.obs_row(l));
+                        bc.books[l].observe(&sc, &cfg, v.obs_row(l));
                         v.clear(l);
                     }
                 }
@@ -553,25 +578,30 @@ impl VecEnv {
         let oc = cfg.observe_cooperation;
         let mode = self.autoreset;
         let n_max = cfg.max_cars;
+        let belief = cfg.belief.is_some();
         let view = out.view(actions);
         self.dispatch(
             view,
             |slot, mut v| {
                 if slot.book.done {
                     slot.sc = slot.book.fresh(&cfg);
-                    slot.sc.observe(oc, v.obs_row(0));
+                    slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
                     v.clear(0);
                     return;
                 }
+                let prev = slot.sc;
                 let o = slot.sc.step(v.actions[0], &cfg);
-                slot.sc.observe(oc, v.obs_row(0));
+                slot.book.update(&prev, v.actions[0], &slot.sc, &cfg);
+                slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
                 if v.record(0, &o, slot.sc.t, &mut slot.book, mode) {
                     slot.sc = slot.book.fresh(&cfg);
-                    slot.sc.observe(oc, v.obs_row(0));
+                    slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
                 }
             },
             |bc, mut v| {
                 let m = v.len();
+                let prev: Option<[Scenario; LANES]> =
+                    belief.then(|| std::array::from_fn(|l| bc.chunk.read_lane(l)));
                 let outcomes = bc.chunk.step(v.actions, &cfg, n_max);
                 {
                     let mut rows: [&mut [f32]; LANES] = Default::default();
@@ -579,6 +609,15 @@ impl VecEnv {
                         rows[l] = row;
                     }
                     bc.chunk.observe(oc, n_max, &mut rows[..m]);
+                }
+                if let Some(prev) = &prev {
+                    for l in 0..m {
+                        if !bc.books[l].done {
+                            let next = bc.chunk.read_lane(l);
+                            bc.books[l].update(&prev[l], v.actions[l], &next, &cfg);
+                            bc.books[l].encode(&next, &cfg, v.obs_row(l));
+                        }
+                    }
                 }
                 for l in 0..m {
                     let book = &mut bc.books[l];
@@ -591,13 +630,21 @@ impl VecEnv {
                     if reset_now {
                         let sc = book.fresh(&cfg);
                         bc.chunk.write_lane(l, &sc);
-                        sc.observe(oc, v.obs_row(l));
+                        book.observe(&sc, &cfg, v.obs_row(l));
                     }
                 }
             },
         );
         self.env_steps += self.n_envs as u64;
         Ok(())
+    }
+
+    /// Env `i`'s belief over its drivers' cooperation levels (when the config has `belief`).
+    pub fn belief(&self, i: usize) -> Option<&Belief> {
+        match &self.state {
+            State::Scalar(slots) => slots[i].book.belief.as_ref(),
+            State::Batch(chunks) => chunks[i / LANES].books[i % LANES].belief.as_ref(),
+        }
     }
 
     /// A copy of env `i`'s full state, hidden driver parameters included.

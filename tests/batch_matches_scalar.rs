@@ -137,3 +137,27 @@ fn batch_matches_scalar_under_every_option() {
     cfg.ego_initial_speed = 0.0;
     run_pair(cfg, 9, 1, 14, 150, Autoreset::NextStep);
 }
+
+#[test]
+fn batch_matches_scalar_with_belief_filters() {
+    use coopmerge::belief::{BeliefConfig, BeliefEncoding, FilterKind};
+    let base = ScenarioConfig::with_traffic(Traffic::Dense);
+    for belief in [
+        BeliefConfig::default(),
+        BeliefConfig {
+            encoding: BeliefEncoding::Reference,
+            ..BeliefConfig::default()
+        },
+        BeliefConfig {
+            filter: FilterKind::Grid,
+            ..BeliefConfig::default()
+        },
+    ] {
+        let cfg = ScenarioConfig {
+            belief: Some(belief),
+            observe_cooperation: true,
+            ..base.clone()
+        };
+        run_pair(cfg, 11, 2, 15, 120, Autoreset::SameStep);
+    }
+}

@@ -40,6 +40,11 @@ pub struct ScenarioArgs {
     /// main-lane traffic preset (sets min_cars and max_cars; overrides the config file)
     #[arg(long, value_enum)]
     pub traffic: Option<Traffic>,
+    /// track the ego's belief over cooperation levels and put it in the observation:
+    /// binary filter with the paper's probability encoding, the reference code's encoding, or
+    /// the grid filter (posterior mean)
+    #[arg(long, value_enum)]
+    pub belief: Option<coopmerge::belief::BeliefMode>,
 }
 
 impl ScenarioArgs {
@@ -50,6 +55,9 @@ impl ScenarioArgs {
         };
         if let Some(t) = self.traffic {
             cfg.set_traffic(t);
+        }
+        if let Some(b) = self.belief {
+            cfg.belief = Some(b.config());
         }
         cfg.validate()?;
         Ok(cfg)

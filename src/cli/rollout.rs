@@ -4,6 +4,8 @@ use super::ScenarioArgs;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use coopmerge::action::{is_valid, KEEP, N_ACTIONS};
+use coopmerge::belief::Belief;
+use coopmerge::config::ScenarioConfig;
 use coopmerge::eval::BaselinePolicy;
 use coopmerge::geometry::Lane;
 use coopmerge::observation::OBS_DIM;
@@ -60,6 +62,12 @@ struct CarOut {
 }
 
 #[derive(Serialize)]
+struct BeliefOut {
+    id: usize,
+    theta: f64,
+}
+
+#[derive(Serialize)]
 struct Line {
     step: u32,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -77,11 +85,16 @@ struct Line {
     #[serde(skip_serializing_if = "Option::is_none")]
     goal: Option<bool>,
     obs: [f32; OBS_DIM],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    belief: Option<Vec<BeliefOut>>,
 }
 
-fn state_line(sc: &Scenario, oc: bool, step: u32) -> Line {
+fn state_line(sc: &Scenario, cfg: &ScenarioConfig, belief: Option<&Belief>, step: u32) -> Line {
     let mut obs = [0.0f32; OBS_DIM];
-    sc.observe(oc, &mut obs);
+    sc.observe(cfg.observe_cooperation, &mut obs);
+    if let (Some(b), Some(bc)) = (belief, &cfg.belief) {
+        b.encode(sc, bc.encoding, &mut obs);
+    }
     Line {
         step,
         action: None,
@@ -105,6 +118,14 @@ fn state_line(sc: &Scenario, oc: bool, step: u32) -> Line {
         collision: None,
         goal: None,
         obs,
+        belief: belief.map(|b| {
+            (0..sc.n_cars)
+                .map(|k| BeliefOut {
+                    id: k + 2,
+                    theta: b.estimate(k),
+                })
+                .collect()
+        }),
     }
 }
 
@@ -151,8 +172,8 @@ pub fn run(a: RolloutArgs) -> Result<()> {
         }
     }
     let mut sc = scene.to_scenario();
-    let oc = cfg.observe_cooperation;
-    print_line(&state_line(&sc, oc, 0), a.json)?;
+    let mut belief = cfg.belief.as_ref().map(Belief::new);
+    print_line(&state_line(&sc, &cfg, belief.as_ref(), 0), a.json)?;
     let mut rng = stream(a.seed, 0, Domain::Policy);
     let max_steps = a.max_steps.unwrap_or(cfg.time_limit);
     for k in 0..max_steps {
@@ -165,8 +186,12 @@ pub fn run(a: RolloutArgs) -> Result<()> {
             (None, Some(BaselinePolicy::Random)) => rng.random_range(1..=N_ACTIONS as u8),
             (None, None) => bail!("give --actions or --policy"),
         };
+        let prev = sc;
         let o = sc.step(action, &cfg);
-        let mut line = state_line(&sc, oc, sc.t);
+        if let Some(b) = &mut belief {
+            b.update(&prev, action, &sc, &cfg);
+        }
+        let mut line = state_line(&sc, &cfg, belief.as_ref(), sc.t);
         line.action = Some(action);
         line.reward = Some(o.reward);
         line.terminated = Some(o.terminated);
