@@ -5,9 +5,12 @@
 //! separating-axis test on the lanes whose broad phase fired. `step_chunk` allocates nothing.
 
 use crate::action::action_map;
+use crate::belief::{likelihood_of, Evidence, GUESSED_DESIRED_SPEED};
 use crate::collision::vehicles_collide;
 use crate::config::{ScenarioConfig, MAX_CARS};
 use crate::geometry::{global_pose, Lane, ROAD_END};
+use crate::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
+use crate::observation::OBS_DIM;
 use crate::scenario::{Ego, Scenario, StepOutcome};
 use crate::simd::{self, EgoX4, F, LANES};
 
@@ -143,26 +146,24 @@ impl Chunk {
         cfg: &ScenarioConfig,
         n_max: usize,
     ) -> [StepOutcome; LANES] {
+        let acc = self.accelerations(cfg, n_max);
+        self.step_with(actions, &acc, cfg, n_max)
+    }
+
+    /// `step` with the cars' accelerations already computed from the current scenes (the C-IDM
+    /// reads only positions and speeds, never the ego's new acceleration).
+    pub fn step_with(
+        &mut self,
+        actions: &[u8],
+        acc: &[F; MAX_CARS],
+        cfg: &ScenarioConfig,
+        n_max: usize,
+    ) -> [StepOutcome; LANES] {
         let mut a = self.ego_a.to_array();
         for (l, &act) in actions.iter().enumerate() {
             a[l] = action_map(a[l], act);
         }
         self.ego_a = F::new(a);
-        let ego = EgoX4 {
-            s: self.ego_s,
-            v: self.ego_v,
-            main: self.ego_main,
-        };
-        let mut acc = [F::ZERO; MAX_CARS];
-        simd::cidm_accelerations(
-            ego,
-            &self.car_s[..n_max],
-            &self.car_v[..n_max],
-            &self.cooperation[..n_max],
-            &self.desired_speed[..n_max],
-            cfg.idm_negative_gap,
-            &mut acc[..n_max],
-        );
         let (ds, v_new) = simd::kinematics(self.ego_v, self.ego_a);
         simd::propagate_cars(
             &mut self.car_s[..n_max],
@@ -223,9 +224,21 @@ impl Chunk {
         out
     }
 
-    /// Write the normalised observations of lanes `0..rows.len()`.
-    pub fn observe(&self, observe_cooperation: bool, n_max: usize, rows: &mut [&mut [f32]]) {
-        simd::observe(
+    /// Raw features of the four scenarios (rows of 15 slots).
+    pub fn features_raw(&self, observe_cooperation: bool, n_max: usize) -> [F; OBS_DIM] {
+        self.features_and_roles::<false>(observe_cooperation, n_max)
+            .0
+    }
+
+    /// Raw features and, with `INDEX`, the car index of each neighbour role per lane
+    /// (-1 when absent) in layout order.
+    pub fn features_and_roles<const INDEX: bool>(
+        &self,
+        observe_cooperation: bool,
+        n_max: usize,
+    ) -> ([F; OBS_DIM], [F; 4]) {
+        let mut roles = [F::splat(-1.0); 4];
+        let rows = simd::features_raw::<INDEX>(
             self.ego_main,
             self.ego_s,
             self.ego_v,
@@ -234,7 +247,182 @@ impl Chunk {
             &self.car_v[..n_max],
             &self.cooperation[..n_max],
             observe_cooperation,
-            rows,
+            &mut roles,
         );
+        (rows, roles)
+    }
+
+    /// Write the normalised observations of lanes `0..rows.len()`.
+    pub fn observe(&self, observe_cooperation: bool, n_max: usize, rows: &mut [&mut [f32]]) {
+        simd::normalise(&self.features_raw(observe_cooperation, n_max), rows);
+    }
+
+    /// `observe`, also returning each lane's neighbour car per role (layout order).
+    pub fn observe_with_roles(
+        &self,
+        observe_cooperation: bool,
+        n_max: usize,
+        rows: &mut [&mut [f32]],
+    ) -> [[Option<usize>; 4]; LANES] {
+        let (raw, roles) = self.features_and_roles::<true>(observe_cooperation, n_max);
+        simd::normalise(&raw, rows);
+        let r: [[f64; LANES]; 4] = std::array::from_fn(|j| roles[j].to_array());
+        std::array::from_fn(|l| {
+            std::array::from_fn(|j| (r[j][l] >= 0.0).then_some(r[j][l] as usize))
+        })
+    }
+
+    /// The C-IDM accelerations every car would take from the current scenes.
+    pub fn accelerations(&self, cfg: &ScenarioConfig, n_max: usize) -> [F; MAX_CARS] {
+        let mut acc = [F::ZERO; MAX_CARS];
+        simd::cidm_accelerations(
+            EgoX4 {
+                s: self.ego_s,
+                v: self.ego_v,
+                main: self.ego_main,
+            },
+            &self.car_s[..n_max],
+            &self.car_v[..n_max],
+            &self.cooperation[..n_max],
+            &self.desired_speed[..n_max],
+            cfg.idm_negative_gap,
+            &mut acc[..n_max],
+        );
+        acc
+    }
+
+    /// Number of cars in each lane.
+    pub fn lane_cars(&self, n_max: usize) -> [usize; LANES] {
+        let mut n = [0; LANES];
+        for k in 0..n_max {
+            let present = self.car_s[k].simd_lt(F::splat(f64::INFINITY)).to_bitmask();
+            for (l, c) in n.iter_mut().enumerate() {
+                *c += (present >> l & 1) as usize;
+            }
+        }
+        n
+    }
+
+    /// The accelerations of `accelerations` and each car's plain IDM acceleration to its leader.
+    pub fn accelerations_and_idm(
+        &self,
+        cfg: &ScenarioConfig,
+        n_max: usize,
+    ) -> ([F; MAX_CARS], [F; MAX_CARS]) {
+        let (mut acc, mut idm) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
+        simd::cidm_accelerations_and_idm(
+            EgoX4 {
+                s: self.ego_s,
+                v: self.ego_v,
+                main: self.ego_main,
+            },
+            &self.car_s[..n_max],
+            &self.car_v[..n_max],
+            &self.cooperation[..n_max],
+            &self.desired_speed[..n_max],
+            cfg.idm_negative_gap,
+            &mut acc[..n_max],
+            &mut idm[..n_max],
+        );
+        (acc, idm)
+    }
+
+    /// All four lanes copied out at once (one transposition per field).
+    pub fn read_lanes(&self) -> [Scenario; LANES] {
+        let tr = |x: &[F; MAX_CARS]| -> [[f64; LANES]; MAX_CARS] {
+            std::array::from_fn(|k| x[k].to_array())
+        };
+        let (s, v, a, c, d) = (
+            tr(&self.car_s),
+            tr(&self.car_v),
+            tr(&self.car_a),
+            tr(&self.cooperation),
+            tr(&self.desired_speed),
+        );
+        let (es, ev, ea) = (
+            self.ego_s.to_array(),
+            self.ego_v.to_array(),
+            self.ego_a.to_array(),
+        );
+        std::array::from_fn(|l| {
+            let mut sc = Scenario::empty();
+            sc.ego = Ego {
+                lane: if mask_bit(self.ego_main, l) {
+                    Lane::Main
+                } else {
+                    Lane::Merge
+                },
+                s: es[l],
+                v: ev[l],
+                a: ea[l],
+            };
+            for k in 0..MAX_CARS {
+                if s[k][l] == f64::INFINITY {
+                    break;
+                }
+                sc.push_car(s[k][l], v[k][l], c[k][l], d[k][l]);
+                sc.car_a[k] = a[k][l];
+            }
+            sc.t = self.t[l];
+            sc
+        })
+    }
+
+    /// The belief updater's evidence for the transition of each lane from `self` (the
+    /// pre-step chunk) with `actions` to `next` (the chunk after the true step): the batched
+    /// twin of `belief::Evidence::from_transition`. The common prediction (every car c = 1,
+    /// desired speed 5) and the no-yield accelerations run in SIMD; the rare cars whose
+    /// acceleration depends on their level get their alternative scene scalar.
+    pub fn belief_evidence(
+        &self,
+        actions: &[u8],
+        next: &Chunk,
+        cfg: &ScenarioConfig,
+        n_max: usize,
+    ) -> [Evidence; LANES] {
+        let mut model = *self;
+        for k in 0..n_max {
+            model.cooperation[k] = F::splat(1.0);
+            model.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
+        }
+        // c = 0 never yields (spec 5.3 notes): the plain IDM is every car's no-yield acceleration.
+        let (a_yes, a_no) = model.accelerations_and_idm(cfg, n_max);
+        let mut common = model;
+        common.step_with(actions, &a_yes, cfg, n_max);
+        let y = next.features_raw(false, n_max);
+        let sq = simd::squared_distance(&y, &common.features_raw(false, n_max)).to_array();
+        let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - model.ego_s) / model.ego_v).to_array();
+        let mut out: [Evidence; LANES] =
+            std::array::from_fn(|l| Evidence::new(likelihood_of(sq[l]), ttm_b[l]));
+        let m = actions.len();
+        for k in 0..n_max {
+            let (s_prev, v_prev) = (self.car_s[k].to_array(), self.car_v[k].to_array());
+            let (a_n, a_y) = (a_no[k].to_array(), common.car_a[k].to_array());
+            let mut differs = [false; LANES];
+            for l in 0..m {
+                if s_prev[l] != f64::INFINITY {
+                    out[l].ttm_a[k] = (MAIN_LANE_LENGTH - s_prev[l]) / v_prev[l];
+                    differs[l] = a_n[l].to_bits() != a_y[l].to_bits();
+                }
+            }
+            if !differs.contains(&true) {
+                continue;
+            }
+            // The alternative scenes of car k in every lane where it matters, in one SIMD pass:
+            // the common prediction with car k moved under its no-yield acceleration.
+            let mask = F::new(differs.map(|d| if d { f64::from_bits(u64::MAX) } else { 0.0 }));
+            let mut alt = common;
+            let (mut s_k, mut v_k, mut a_k) = ([self.car_s[k]], [self.car_v[k]], [F::ZERO]);
+            simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[a_no[k]]);
+            alt.car_s[k] = mask.select(s_k[0], common.car_s[k]);
+            alt.car_v[k] = mask.select(v_k[0], common.car_v[k]);
+            alt.car_a[k] = mask.select(a_k[0], common.car_a[k]);
+            let sq_alt = simd::squared_distance(&y, &alt.features_raw(false, n_max)).to_array();
+            for l in (0..m).filter(|&l| differs[l]) {
+                out[l].l_no[k] = likelihood_of(sq_alt[l]);
+                out[l].differs[k] = true;
+            }
+        }
+        out
     }
 }

@@ -16,6 +16,7 @@
 //! agree bit for bit (tests/belief_filter.rs).
 
 use crate::config::{ScenarioConfig, MAX_CARS};
+use crate::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
 use crate::observation::{neighbours_sorted, OBS_DIM};
 use crate::scenario::{advance_main, kinematics, wrap, Scenario};
 use serde::{Deserialize, Serialize};
@@ -110,6 +111,12 @@ pub fn likelihood(y: &[f64; OBS_DIM], mu: &[f64; OBS_DIM]) -> f64 {
         let d = y[k] - mu[k];
         sq += d * d;
     }
+    likelihood_of(sq)
+}
+
+/// The unit-Gaussian density at squared distance `sq`; exactly 0 beyond about 1462.
+#[inline]
+pub fn likelihood_of(sq: f64) -> f64 {
     (LOG_NORMALISER - 0.5 * sq).exp()
 }
 
@@ -170,47 +177,76 @@ pub fn update_binary_literal(
 }
 
 /// What one observed transition tells about each car: the likelihood of the observation if
-/// the car does not yield (`l_no`) and if it yields as a c = 1 driver would (`l_yield`), plus
-/// its times to merge to decide which levels yield.
-struct Evidence {
-    l_yield: f64,
-    l_no: [f64; MAX_CARS],
+/// the car does not yield (`l_no`) and if it yields as a c = 1 driver would (`l_yield`, the
+/// common prediction), plus its times to merge, which decide the yielding levels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evidence {
+    pub l_yield: f64,
+    pub l_no: [f64; MAX_CARS],
     /// car k's acceleration differs between yielding and not
-    differs: [bool; MAX_CARS],
-    ttm_a: [f64; MAX_CARS],
-    ttm_b: f64,
+    pub differs: [bool; MAX_CARS],
+    pub ttm_a: [f64; MAX_CARS],
+    pub ttm_b: f64,
 }
 
-fn evidence(prev: &Scenario, action: u8, next: &Scenario, cfg: &ScenarioConfig) -> Evidence {
-    let y = next.features_raw(false);
-    let model = updater_model(prev);
-    let mut common = model;
-    common.step(action, cfg);
-    let l_yield = likelihood(&y, &common.features_raw(false));
-    // c = 0 never yields (spec 5.3 notes), so all-zero levels give every car its plain IDM.
-    let mut never = model;
-    never.cooperation[..never.n_cars].fill(0.0);
-    let a_no = never.accelerations(cfg.idm_negative_gap);
-    let mut e = Evidence {
-        l_yield,
-        l_no: [l_yield; MAX_CARS],
-        differs: [false; MAX_CARS],
-        ttm_a: [0.0; MAX_CARS],
-        ttm_b: (crate::geometry::CIDM_MERGE_LANE_LENGTH - prev.ego.s) / prev.ego.v,
-    };
-    for i in 0..prev.n_cars {
-        e.ttm_a[i] = (crate::geometry::MAIN_LANE_LENGTH - prev.car_s[i]) / prev.car_v[i];
-        if a_no[i].to_bits() != common.car_a[i].to_bits() {
-            let mut alt = common;
-            let (ds, v_new) = kinematics(prev.car_v[i], a_no[i]);
-            alt.car_s[i] = wrap(advance_main(prev.car_s[i], ds));
-            alt.car_v[i] = v_new;
-            alt.car_a[i] = a_no[i];
-            e.l_no[i] = likelihood(&y, &alt.features_raw(false));
-            e.differs[i] = true;
+impl Evidence {
+    /// Evidence where no car's level matters yet (every `l_no` equals `l_yield`).
+    pub fn new(l_yield: f64, ttm_b: f64) -> Self {
+        Evidence {
+            l_yield,
+            l_no: [l_yield; MAX_CARS],
+            differs: [false; MAX_CARS],
+            ttm_a: [0.0; MAX_CARS],
+            ttm_b,
         }
     }
-    e
+
+    /// Car `i` does not yield with acceleration `a_no` (its c = 1 twin yields in `common`):
+    /// its alternative scene is `common` with car i moved from `prev` under `a_no`.
+    pub fn set_alternative(
+        &mut self,
+        i: usize,
+        prev: &Scenario,
+        common: &Scenario,
+        a_no: f64,
+        y: &[f64; OBS_DIM],
+    ) {
+        let mut alt = *common;
+        let (ds, v_new) = kinematics(prev.car_v[i], a_no);
+        alt.car_s[i] = wrap(advance_main(prev.car_s[i], ds));
+        alt.car_v[i] = v_new;
+        alt.car_a[i] = a_no;
+        self.l_no[i] = likelihood(y, &alt.features_raw(false));
+        self.differs[i] = true;
+    }
+
+    /// The evidence of the transition prev --action--> next, computed scalar.
+    pub fn from_transition(
+        prev: &Scenario,
+        action: u8,
+        next: &Scenario,
+        cfg: &ScenarioConfig,
+    ) -> Self {
+        let y = next.features_raw(false);
+        let model = updater_model(prev);
+        let mut common = model;
+        common.step(action, cfg);
+        let mut e = Evidence::new(
+            likelihood(&y, &common.features_raw(false)),
+            (CIDM_MERGE_LANE_LENGTH - prev.ego.s) / prev.ego.v,
+        );
+        // c = 0 never yields (spec 5.3 notes), so all-zero levels give every car its plain IDM.
+        let mut never = model;
+        never.cooperation[..never.n_cars].fill(0.0);
+        let a_no = never.accelerations(cfg.idm_negative_gap);
+        for i in 0..prev.n_cars {
+            e.ttm_a[i] = (MAIN_LANE_LENGTH - prev.car_s[i]) / prev.car_v[i];
+            if a_no[i].to_bits() != common.car_a[i].to_bits() {
+                e.set_alternative(i, prev, &common, a_no[i], &y);
+            }
+        }
+        e
+    }
 }
 
 /// Per-car belief of one env.
@@ -309,10 +345,18 @@ impl Belief {
 
     /// Update from the transition prev --action--> next (spec 7.3).
     pub fn update(&mut self, prev: &Scenario, action: u8, next: &Scenario, cfg: &ScenarioConfig) {
-        let e = evidence(prev, action, next, cfg);
+        self.apply(
+            &Evidence::from_transition(prev, action, next, cfg),
+            prev.n_cars,
+        );
+    }
+
+    /// Bayes' rule for cars `0..n_cars` with the evidence of one transition.
+    pub fn apply(&mut self, e: &Evidence, n_cars: usize) {
+        let prev_n = n_cars;
         match self.kind {
             FilterKind::Binary => {
-                for i in 0..prev.n_cars {
+                for i in 0..prev_n {
                     if !is_locked(self.theta[i]) {
                         self.theta[i] = bayes(self.theta[i], e.l_no[i], e.l_yield);
                     }
@@ -320,10 +364,15 @@ impl Belief {
             }
             FilterKind::Grid => {
                 let g = self.levels.len();
-                for i in 0..prev.n_cars {
+                for i in 0..prev_n {
                     let w = &mut self.weights[i * g..(i + 1) * g];
                     // The reference's lock, on the weight of c = 1.
                     if is_locked(w[g - 1]) {
+                        continue;
+                    }
+                    if !e.differs[i] && e.l_yield != 0.0 {
+                        // Every level predicts the same scene: the posterior is the prior
+                        // exactly (the binary filter keeps the reference's rounding instead).
                         continue;
                     }
                     let mut z = 0.0;
@@ -358,16 +407,26 @@ impl Belief {
         let n = sc.n_cars;
         let order = sc.order();
         let nb = neighbours_sorted(sc.ego.lane, sc.ego.s, &sc.car_s[..n], &order[..n]);
+        self.encode_roles(nb.map(|r| r.map(|(k, _)| k)), encoding, obs);
+    }
+
+    /// `encode` given the car holding each neighbour role (front, fore_main, rear_main, merge).
+    pub fn encode_roles(
+        &self,
+        roles: [Option<usize>; 4],
+        encoding: BeliefEncoding,
+        obs: &mut [f32],
+    ) {
         match encoding {
             BeliefEncoding::Probability => {
-                for (r, role) in nb.iter().enumerate() {
-                    obs[5 + 3 * r] = role.map_or(0.0, |(k, _)| self.theta[k] as f32);
+                for (r, role) in roles.iter().enumerate() {
+                    obs[5 + 3 * r] = role.map_or(0.0, |k| self.theta[k] as f32);
                 }
             }
             BeliefEncoding::Reference => {
                 // (role in layout order, 0-based slot the reference writes)
                 for (r, slot) in [(0, 5), (3, 8), (1, 11), (2, 14)] {
-                    if let Some((k, _)) = nb[r] {
+                    if let Some(k) = roles[r] {
                         obs[slot] = if self.theta[k] > 0.5 { 1.0 } else { 0.0 };
                     }
                 }

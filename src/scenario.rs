@@ -187,7 +187,8 @@ impl Scenario {
         self.cooperation[k] = cooperation;
         self.desired_speed[k] = desired_speed;
         self.n_cars += 1;
-        self.order = IDENTITY;
+        // order[..k] already holds 0..k sorted; the new car bubbles into place in O(k).
+        self.order[k] = k as u8;
         Self::refresh(&mut self.order, &self.car_s, self.n_cars);
     }
 

@@ -79,6 +79,56 @@ pub fn cidm_accelerations(
     negative_gap: NegativeGap,
     out: &mut [F],
 ) {
+    cidm_kernel::<false>(
+        ego,
+        s,
+        v,
+        cooperation,
+        desired_speed,
+        negative_gap,
+        out,
+        &mut [],
+    );
+}
+
+/// `cidm_accelerations` that also writes each car's plain IDM acceleration to its leader
+/// (what a c = 0 driver takes) into `idm_out`: one leader search serves both.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn cidm_accelerations_and_idm(
+    ego: EgoX4,
+    s: &[F],
+    v: &[F],
+    cooperation: &[F],
+    desired_speed: &[F],
+    negative_gap: NegativeGap,
+    out: &mut [F],
+    idm_out: &mut [F],
+) {
+    cidm_kernel::<true>(
+        ego,
+        s,
+        v,
+        cooperation,
+        desired_speed,
+        negative_gap,
+        out,
+        idm_out,
+    );
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn cidm_kernel<const IDM: bool>(
+    ego: EgoX4,
+    s: &[F],
+    v: &[F],
+    cooperation: &[F],
+    desired_speed: &[F],
+    negative_gap: NegativeGap,
+    out: &mut [F],
+    idm_out: &mut [F],
+) {
     let n = s.len();
     let inf = sp(f64::INFINITY);
     let zero = sp(0.0);
@@ -115,6 +165,9 @@ pub fn cidm_accelerations(
         let g = found.select(best_d - sp(CAR_LENGTH), sp(RING_LENGTH) - s_i + ring_s);
         let v_oth = found.select(best_v, ring_v);
         let a_idm = idm_acceleration(v_i, v_oth, g, desired_speed[i], negative_gap);
+        if IDM {
+            idm_out[i] = a_idm;
+        }
         out[i] = if gate.any() {
             let ttm_a = (sp(MAIN_LANE_LENGTH) - s_i) / v_i;
             let ignore = ttm_a.simd_lt(zero) | ttm_a.simd_lt(ttm_b) | ttm_b_inf;
@@ -200,11 +253,11 @@ pub fn broad_phase_mask(ex: F, ey: F, s_car: F) -> u32 {
         .to_bitmask()
 }
 
-/// Twin of `observation::features_raw` + `normalise` for 4 scenarios: writes the normalised
-/// observation of lane l into `out[l]` (a row of 15) for lanes `0..out.len()`.
+/// Twin of `observation::features_raw`: the raw 15 features of 4 scenarios, one row per slot.
+/// With `INDEX`, `roles` receives each role's car index per lane (-1 when absent).
 #[allow(clippy::too_many_arguments)]
 #[inline]
-pub fn observe(
+pub fn features_raw<const INDEX: bool>(
     ego_main: F,
     ego_s: F,
     ego_v: F,
@@ -213,8 +266,8 @@ pub fn observe(
     v: &[F],
     cooperation: &[F],
     observe_cooperation: bool,
-    out: &mut [&mut [f32]],
-) {
+    roles: &mut [F; 4],
+) -> [F; OBS_DIM] {
     let inf = sp(f64::INFINITY);
     let zero = sp(0.0);
     let (x_e, _) = ego_x(ego_main, ego_s);
@@ -225,16 +278,17 @@ pub fn observe(
     rows[1] = ego_v;
     rows[2] = ego_a;
     // (base, fore?) per role in layout order: front, fore_main, rear_main, merge.
-    let roles = [
+    let searches = [
         (near_base, true),
         (proj_base, true),
         (proj_base, false),
         (near_base, false),
     ];
-    for (r, (base, fore)) in roles.into_iter().enumerate() {
+    for (r, (base, fore)) in searches.into_iter().enumerate() {
         let mut best_d = inf;
         let mut best_v = zero;
         let mut best_c = zero;
+        let mut best_k = sp(-1.0);
         for k in 0..s.len() {
             let d = if fore { s[k] - base } else { base - s[k] };
             let ok = d.simd_ge(zero) & d.simd_lt(best_d);
@@ -243,12 +297,25 @@ pub fn observe(
             if observe_cooperation {
                 best_c = ok.select(cooperation[k], best_c);
             }
+            if INDEX {
+                best_k = ok.select(sp(k as f64), best_k);
+            }
+        }
+        if INDEX {
+            roles[r] = best_k;
         }
         let found = best_d.simd_lt(inf);
         rows[3 + 3 * r] = found.select(best_d, sp(ABSENT));
         rows[4 + 3 * r] = found.select(best_v, sp(ABSENT));
         rows[5 + 3 * r] = found.select(best_c, zero);
     }
+    rows
+}
+
+/// Twin of `observation::normalise`: writes lane l of raw `rows` into `out[l]` (a row of 15)
+/// for lanes `0..out.len()`.
+#[inline]
+pub fn normalise(rows: &[F; OBS_DIM], out: &mut [&mut [f32]]) {
     let mut lanes = [[0.0f64; LANES]; OBS_DIM];
     for k in 0..OBS_DIM {
         lanes[k] = (rows[k] / sp(NORMALISERS[k])).to_array();
@@ -258,4 +325,16 @@ pub fn observe(
             row[k] = lanes[k][l] as f32;
         }
     }
+}
+
+/// Squared distance between two raw feature sets, per lane, summed in slot order (the scalar
+/// likelihood's order).
+#[inline]
+pub fn squared_distance(a: &[F; OBS_DIM], b: &[F; OBS_DIM]) -> F {
+    let mut sq = sp(0.0);
+    for k in 0..OBS_DIM {
+        let d = a[k] - b[k];
+        sq += d * d;
+    }
+    sq
 }

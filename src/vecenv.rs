@@ -600,22 +600,29 @@ impl VecEnv {
             },
             |bc, mut v| {
                 let m = v.len();
-                let prev: Option<[Scenario; LANES]> =
-                    belief.then(|| std::array::from_fn(|l| bc.chunk.read_lane(l)));
+                let pre_step = belief.then_some(bc.chunk);
                 let outcomes = bc.chunk.step(v.actions, &cfg, n_max);
-                {
+                let roles = {
                     let mut rows: [&mut [f32]; LANES] = Default::default();
                     for (l, row) in v.obs.chunks_exact_mut(OBS_DIM).enumerate() {
                         rows[l] = row;
                     }
-                    bc.chunk.observe(oc, n_max, &mut rows[..m]);
-                }
-                if let Some(prev) = &prev {
+                    if belief {
+                        bc.chunk.observe_with_roles(oc, n_max, &mut rows[..m])
+                    } else {
+                        bc.chunk.observe(oc, n_max, &mut rows[..m]);
+                        [[None; 4]; LANES]
+                    }
+                };
+                if let (Some(pre), Some(bcfg)) = (&pre_step, &cfg.belief) {
+                    // Batched belief update: the common prediction runs in SIMD for 4 envs.
+                    let evidence = pre.belief_evidence(v.actions, &bc.chunk, &cfg, n_max);
+                    let n_cars = pre.lane_cars(n_max);
                     for l in 0..m {
-                        if !bc.books[l].done {
-                            let next = bc.chunk.read_lane(l);
-                            bc.books[l].update(&prev[l], v.actions[l], &next, &cfg);
-                            bc.books[l].encode(&next, &cfg, v.obs_row(l));
+                        let book = &mut bc.books[l];
+                        if let (false, Some(b)) = (book.done, &mut book.belief) {
+                            b.apply(&evidence[l], n_cars[l]);
+                            b.encode_roles(roles[l], bcfg.encoding, v.obs_row(l));
                         }
                     }
                 }
