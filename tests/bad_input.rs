@@ -159,3 +159,17 @@ fn env_rejects_misuse() {
         Err(EnvError::ShapeMismatch { .. })
     ));
 }
+
+#[test]
+fn belief_table_in_config() {
+    let c = ScenarioConfig::from_toml_str(
+        "[belief]\nencoding = \"reference\"\nfilter = \"grid\"\ngrid_points = 21\n",
+        "b.toml",
+    )
+    .unwrap();
+    let b = c.belief.unwrap();
+    assert_eq!(b.grid_points, 21);
+    assert!(config_error("[belief]\ngrid_points = 1\n").contains("belief.grid_points"));
+    assert!(config_error("[belief]\nfilter = \"particle\"\n").contains("filter"));
+    assert!(config_error("[belief]\nencodings = \"none\"\n").contains("encodings"));
+}

@@ -220,3 +220,83 @@ fn every_subcommand_has_help() {
         assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"));
     }
 }
+
+#[test]
+fn rollout_with_belief_prints_theta_per_car() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("b.json");
+    std::fs::write(
+        &p,
+        r#"{"ego":{"lane":"merge","s":35.0,"v":5.0,"a":0.0},"cars":[{"s":85.0,"v":4.9,"cooperation":1.0,"desired_speed":5.0},{"s":70.0,"v":4.9,"cooperation":0.0,"desired_speed":5.0}]}"#,
+    )
+    .unwrap();
+    for mode in ["probability", "reference", "grid"] {
+        let out = coopmerge(&[
+            "rollout",
+            "--scene",
+            p.to_str().unwrap(),
+            "--actions",
+            "7",
+            "--belief",
+            mode,
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines[0]["belief"][0]["id"], 2);
+        assert_eq!(lines[0]["belief"][0]["theta"], 0.5);
+        let theta2 = lines[1]["belief"][0]["theta"].as_f64().unwrap();
+        let theta3 = lines[1]["belief"][1]["theta"].as_f64().unwrap();
+        if mode == "grid" {
+            assert!(theta2 > 0.5, "{theta2}");
+        } else {
+            assert!(
+                (theta2 - 0.77258).abs() < 1e-5,
+                "spec 7.3 worked example: {theta2}"
+            );
+        }
+        assert_eq!(theta3, 0.5);
+    }
+}
+
+#[test]
+fn eval_and_bench_with_belief() {
+    let out = coopmerge(&[
+        "eval",
+        "--policy",
+        "random",
+        "--episodes",
+        "50",
+        "--belief",
+        "probability",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let acc = v["filter_accuracy_pct"].as_f64().unwrap();
+    assert!((0.0..=100.0).contains(&acc));
+    assert!(v["filter_judged"].as_u64().unwrap() > 0);
+    let plain = coopmerge(&["eval", "--policy", "random", "--episodes", "50", "--json"]);
+    let p: serde_json::Value = serde_json::from_slice(&plain.stdout).unwrap();
+    assert!(p.get("filter_accuracy_pct").is_none());
+    assert_eq!(
+        p["collision_pct"], v["collision_pct"],
+        "the filter does not change the episodes"
+    );
+    let out = coopmerge(&[
+        "bench", "env", "--envs", "8", "--steps", "10", "--belief", "grid", "--json",
+    ]);
+    assert!(out.status.success());
+}
