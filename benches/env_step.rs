@@ -104,19 +104,19 @@ fn cidm_kernel(c: &mut Criterion) {
         .sample_size(30);
     let (scs, chunk) = kernel_data();
     let n_max = ScenarioConfig::default().max_cars;
-    let vehicles: usize = scs.iter().map(|s| s.n_cars).sum();
+    let vehicles: usize = scs.iter().map(|s| s.n_cars()).sum();
     g.throughput(Throughput::Elements(vehicles as u64));
     g.bench_function("scalar", |b| {
         let mut out = [0.0; MAX_CARS];
         b.iter(|| {
             for sc in black_box(&scs) {
-                let n = sc.n_cars;
+                let n = sc.n_cars();
                 cidm_accelerations(
                     EgoView::Merge {
                         s: sc.ego.s,
                         v: sc.ego.v,
                     },
-                    &sc.car_s[..n],
+                    &sc.car_s()[..n],
                     &sc.car_v[..n],
                     &sc.cooperation[..n],
                     &sc.desired_speed[..n],
@@ -137,7 +137,7 @@ fn cidm_kernel(c: &mut Criterion) {
                     v: ch.ego_v,
                     main: ch.ego_main,
                 },
-                &ch.car_s[..n_max],
+                &ch.car_s()[..n_max],
                 &ch.car_v[..n_max],
                 &ch.cooperation[..n_max],
                 &ch.desired_speed[..n_max],

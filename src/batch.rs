@@ -78,11 +78,15 @@ impl Chunk {
             },
         );
         for k in 0..MAX_CARS {
-            let present = k < sc.n_cars;
+            let present = k < sc.n_cars();
             set_lane(
                 &mut self.car_s[k],
                 lane,
-                if present { sc.car_s[k] } else { f64::INFINITY },
+                if present {
+                    sc.car_s()[k]
+                } else {
+                    f64::INFINITY
+                },
             );
             set_lane(
                 &mut self.car_v[k],

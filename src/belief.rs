@@ -142,7 +142,7 @@ pub fn bayes(theta: f64, l0: f64, l1: f64) -> f64 {
 /// The updater's model of the previous scene: every car c = 1, desired speed 5.
 fn updater_model(prev: &Scenario) -> Scenario {
     let mut p = *prev;
-    for k in 0..p.n_cars {
+    for k in 0..p.n_cars() {
         p.cooperation[k] = 1.0;
         p.desired_speed[k] = GUESSED_DESIRED_SPEED;
     }
@@ -161,7 +161,7 @@ pub fn update_binary_literal(
 ) {
     let y = next.features_raw(false);
     let model = updater_model(prev);
-    for i in 0..prev.n_cars {
+    for i in 0..prev.n_cars() {
         if is_locked(theta[i]) {
             continue;
         }
@@ -213,7 +213,7 @@ impl Evidence {
     ) {
         let mut alt = *common;
         let (ds, v_new) = kinematics(prev.car_v[i], a_no);
-        alt.car_s[i] = wrap(advance_main(prev.car_s[i], ds));
+        alt.set_car_s(i, wrap(advance_main(prev.car_s()[i], ds)));
         alt.car_v[i] = v_new;
         alt.car_a[i] = a_no;
         self.l_no[i] = likelihood(y, &alt.features_raw(false));
@@ -237,10 +237,11 @@ impl Evidence {
         );
         // c = 0 never yields (spec 5.3 notes), so all-zero levels give every car its plain IDM.
         let mut never = model;
-        never.cooperation[..never.n_cars].fill(0.0);
+        let n = never.n_cars();
+        never.cooperation[..n].fill(0.0);
         let a_no = never.accelerations(cfg.idm_negative_gap);
-        for i in 0..prev.n_cars {
-            e.ttm_a[i] = (MAIN_LANE_LENGTH - prev.car_s[i]) / prev.car_v[i];
+        for i in 0..prev.n_cars() {
+            e.ttm_a[i] = (MAIN_LANE_LENGTH - prev.car_s()[i]) / prev.car_v[i];
             if a_no[i].to_bits() != common.car_a[i].to_bits() {
                 e.set_alternative(i, prev, &common, a_no[i], &y);
             }
@@ -347,7 +348,7 @@ impl Belief {
     pub fn update(&mut self, prev: &Scenario, action: u8, next: &Scenario, cfg: &ScenarioConfig) {
         self.apply(
             &Evidence::from_transition(prev, action, next, cfg),
-            prev.n_cars,
+            prev.n_cars(),
         );
     }
 
@@ -404,9 +405,9 @@ impl Belief {
         if encoding == BeliefEncoding::None {
             return;
         }
-        let n = sc.n_cars;
+        let n = sc.n_cars();
         let order = sc.order();
-        let nb = neighbours_sorted(sc.ego.lane, sc.ego.s, &sc.car_s[..n], &order[..n]);
+        let nb = neighbours_sorted(sc.ego.lane, sc.ego.s, &sc.car_s()[..n], &order[..n]);
         self.encode_roles(nb.map(|r| r.map(|(k, _)| k)), encoding, obs);
     }
 

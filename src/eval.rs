@@ -73,10 +73,10 @@ pub fn run_episode(
         ret += o.reward;
         if let Some(b) = &mut belief {
             b.update(&prev, action, &sc, cfg);
-            let n = sc.n_cars;
+            let n = sc.n_cars();
             let order = sc.order();
             let mut observed = [false; MAX_CARS];
-            for (k, _) in neighbours_sorted(sc.ego.lane, sc.ego.s, &sc.car_s[..n], &order[..n])
+            for (k, _) in neighbours_sorted(sc.ego.lane, sc.ego.s, &sc.car_s()[..n], &order[..n])
                 .into_iter()
                 .flatten()
             {

@@ -50,9 +50,11 @@ pub struct StepOutcome {
 #[derive(Debug, Clone, Copy)]
 pub struct Scenario {
     pub ego: Ego,
-    pub n_cars: usize,
-    /// main-lane arc length, m
-    pub car_s: [f64; MAX_CARS],
+    /// number of cars (read with `n_cars()`; cars are added with `push_car`)
+    n_cars: usize,
+    /// main-lane arc length, m (read with `car_s()`, written with `set_car_s`, which keeps the
+    /// position order current)
+    car_s: [f64; MAX_CARS],
     /// speed, m/s
     pub car_v: [f64; MAX_CARS],
     /// acceleration applied in the last step, m/s² (diagnostic: the C-IDM is memoryless)
@@ -161,12 +163,29 @@ impl Scenario {
         }
     }
 
-    /// The cars' indices sorted by (s, index), from the cache.
+    /// The cars' indices sorted by (s, index).
     #[inline]
     pub fn order(&self) -> [u8; MAX_CARS] {
-        let mut o = self.order;
-        Self::refresh(&mut o, &self.car_s, self.n_cars);
-        o
+        self.order
+    }
+
+    /// Number of main-lane cars.
+    #[inline]
+    pub fn n_cars(&self) -> usize {
+        self.n_cars
+    }
+
+    /// Main-lane positions of the cars in id order, m (entries past `n_cars()` are unused).
+    #[inline]
+    pub fn car_s(&self) -> &[f64; MAX_CARS] {
+        &self.car_s
+    }
+
+    /// Move car `k` to main-lane position `s` (m).
+    pub fn set_car_s(&mut self, k: usize, s: f64) {
+        assert!(k < self.n_cars, "car {k} does not exist");
+        self.car_s[k] = s;
+        Self::refresh(&mut self.order, &self.car_s, self.n_cars);
     }
 
     #[inline]
@@ -303,7 +322,6 @@ impl Scenario {
     /// Accelerate, move and wrap every main-lane car from the current scene (spec 2.2 steps 4-6).
     fn traffic_step(&mut self, ego: EgoView, negative_gap: NegativeGap) {
         let n = self.n_cars;
-        Self::refresh(&mut self.order, &self.car_s, n);
         let mut acc = [0.0; MAX_CARS];
         cidm_accelerations_sorted(
             ego,

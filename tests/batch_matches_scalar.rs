@@ -12,12 +12,12 @@ fn assert_same_state(a: &VecEnv, b: &VecEnv, step: usize) {
     for i in 0..a.n_envs() {
         let (x, y) = (a.scenario(i), b.scenario(i));
         assert_eq!(x.ego, y.ego, "env {i} ego at step {step}");
-        assert_eq!(x.n_cars, y.n_cars, "env {i} car count at step {step}");
+        assert_eq!(x.n_cars(), y.n_cars(), "env {i} car count at step {step}");
         assert_eq!(x.t, y.t);
-        for k in 0..x.n_cars {
+        for k in 0..x.n_cars() {
             assert_eq!(
-                x.car_s[k].to_bits(),
-                y.car_s[k].to_bits(),
+                x.car_s()[k].to_bits(),
+                y.car_s()[k].to_bits(),
                 "env {i} car {k} s at step {step}"
             );
             assert_eq!(

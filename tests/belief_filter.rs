@@ -92,7 +92,7 @@ fn underflow_resets_to_the_prior() {
     next.step(7, &cfg);
     // An observation 60 m away from every prediction: both densities underflow to 0.
     next.ego.s = 0.0;
-    next.car_s[0] = 140.0;
+    next.set_car_s(0, 140.0);
     let mut theta = [0.8, 0.3];
     update_binary_literal(&prev, 7, &next, &cfg, &mut theta);
     assert_eq!(theta, [PRIOR, PRIOR]);
@@ -139,7 +139,7 @@ fn shared_prediction_filter_matches_literal_resimulation() {
             }
             fast.update(prev, a, next, &cfg);
             update_binary_literal(prev, a, next, &cfg, &mut literal);
-            for k in 0..prev.n_cars {
+            for k in 0..prev.n_cars() {
                 assert_eq!(
                     fast.estimate(k).to_bits(),
                     literal[k].to_bits(),
@@ -165,7 +165,7 @@ fn two_point_grid_equals_the_binary_filter() {
         }
         b.update(prev, a, next, &cfg);
         g.update(prev, a, next, &cfg);
-        for k in 0..prev.n_cars {
+        for k in 0..prev.n_cars() {
             assert!(
                 (b.estimate(k) - g.estimate(k)).abs() < 1e-12,
                 "{} vs {}",
@@ -197,8 +197,8 @@ fn grid_filter_estimates_continuous_levels_better() {
         let nb = coopmerge::observation::neighbours_sorted(
             next.ego.lane,
             next.ego.s,
-            &next.car_s[..next.n_cars],
-            &order[..next.n_cars],
+            &next.car_s()[..next.n_cars()],
+            &order[..next.n_cars()],
         );
         for (k, _) in nb.into_iter().flatten() {
             err_b += (b.estimate(k) - next.cooperation[k]).abs();

@@ -70,7 +70,10 @@ fn wrap_12_4_4() {
     let mut sc = scene((Lane::Merge, 0.0, 0.0, 0.0), &[(147.9, 5.0, 1.0, 6.0)]);
     sc.step(4, &cfg);
     let (_, v_expected) = kinematics(5.0, sc.car_a[0]);
-    assert_eq!((sc.n_cars, sc.car_s[0], sc.car_v[0]), (1, 0.0, v_expected));
+    assert_eq!(
+        (sc.n_cars(), sc.car_s()[0], sc.car_v[0]),
+        (1, 0.0, v_expected)
+    );
     assert_eq!((sc.cooperation[0], sc.desired_speed[0]), (1.0, 6.0));
     assert_eq!(wrap(148.5), 0.0);
     assert_eq!(wrap(147.99), 147.99);
@@ -380,9 +383,9 @@ fn appendix_a_trace_runtests_t3() {
                 sc.ego.s
             );
             assert!(
-                close(sc.car_s[0], car_s, 1e-4),
+                close(sc.car_s()[0], car_s, 1e-4),
                 "step {step} car s {}",
-                sc.car_s[0]
+                sc.car_s()[0]
             );
             assert!(
                 close(sc.car_v[0], car_v, 1e-4),
@@ -431,7 +434,7 @@ fn runtests_t2_generative_mdp_feature_round_trip() {
     // car count is 1.
     let mut sc = (0..)
         .map(|seed| Scenario::sample(&cfg, &mut stream(seed, 0, Domain::Scenario)))
-        .find(|sc| sc.n_cars == 1)
+        .find(|sc| sc.n_cars() == 1)
         .unwrap();
     let mut rng = stream(1, 0, Domain::Policy);
     let check = |sc: &Scenario| {

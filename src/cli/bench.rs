@@ -103,7 +103,7 @@ fn env(b: EnvBench) -> Result<()> {
     let seconds = start.elapsed().as_secs_f64();
     let env_steps = (b.envs * b.steps) as u64;
     let mean_cars = (0..b.envs)
-        .map(|i| env.scenario(i).n_cars as f64)
+        .map(|i| env.scenario(i).n_cars() as f64)
         .sum::<f64>()
         / b.envs as f64;
     let sps = env_steps as f64 / seconds;

@@ -104,10 +104,10 @@ fn state_line(sc: &Scenario, cfg: &ScenarioConfig, belief: Option<&Belief>, step
             v: sc.ego.v,
             a: sc.ego.a,
         },
-        cars: (0..sc.n_cars)
+        cars: (0..sc.n_cars())
             .map(|k| CarOut {
                 id: k + 2,
-                s: sc.car_s[k],
+                s: sc.car_s()[k],
                 v: sc.car_v[k],
                 a: sc.car_a[k],
             })
@@ -119,7 +119,7 @@ fn state_line(sc: &Scenario, cfg: &ScenarioConfig, belief: Option<&Belief>, step
         goal: None,
         obs,
         belief: belief.map(|b| {
-            (0..sc.n_cars)
+            (0..sc.n_cars())
                 .map(|k| BeliefOut {
                     id: k + 2,
                     theta: b.estimate(k),
