@@ -137,7 +137,7 @@ fn cidm_kernel(c: &mut Criterion) {
                     v: ch.ego_v,
                     main: ch.ego_main,
                 },
-                &ch.car_s()[..n_max],
+                &ch.car_s[..n_max],
                 &ch.car_v[..n_max],
                 &ch.cooperation[..n_max],
                 &ch.desired_speed[..n_max],
