@@ -211,19 +211,7 @@ impl Chunk {
                         )
                 });
             }
-            *o = StepOutcome {
-                reward: if goal {
-                    cfg.goal_reward
-                } else if collision {
-                    cfg.collision_reward
-                } else {
-                    0.0
-                },
-                terminated: goal || collision,
-                truncated: self.t[l] >= cfg.time_limit,
-                collision,
-                goal,
-            };
+            *o = StepOutcome::new(goal, collision, self.t[l], cfg);
         }
         out
     }
@@ -278,21 +266,7 @@ impl Chunk {
 
     /// The C-IDM accelerations every car would take from the current scenes.
     pub fn accelerations(&self, cfg: &ScenarioConfig, n_max: usize) -> [F; MAX_CARS] {
-        let mut acc = [F::ZERO; MAX_CARS];
-        simd::cidm_accelerations(
-            EgoX4 {
-                s: self.ego_s,
-                v: self.ego_v,
-                main: self.ego_main,
-            },
-            &self.car_s[..n_max],
-            &self.car_v[..n_max],
-            &self.cooperation[..n_max],
-            &self.desired_speed[..n_max],
-            cfg.idm_negative_gap,
-            &mut acc[..n_max],
-        );
-        acc
+        self.accelerations_and_idm(cfg, n_max).0
     }
 
     /// Number of cars in each lane.

@@ -41,6 +41,27 @@ pub struct StepOutcome {
     pub goal: bool,
 }
 
+impl StepOutcome {
+    /// Reward and flags from the goal and collision tests after step `t` (spec 4): the goal is
+    /// checked first, so `collision` must already exclude a goal step.
+    #[inline]
+    pub fn new(goal: bool, collision: bool, t: u32, cfg: &ScenarioConfig) -> Self {
+        StepOutcome {
+            reward: if goal {
+                cfg.goal_reward
+            } else if collision {
+                cfg.collision_reward
+            } else {
+                0.0
+            },
+            terminated: goal || collision,
+            truncated: t >= cfg.time_limit,
+            collision,
+            goal,
+        }
+    }
+}
+
 /// One merge scenario: the ego, up to `MAX_CARS` main-lane cars in id order (car k has id k + 2)
 /// with their hidden driver parameters, and the step counter.
 ///
@@ -362,20 +383,7 @@ impl Scenario {
     /// Reward and flags of the current state, as after a step (spec 4, 2.1).
     pub fn outcome(&self, cfg: &ScenarioConfig) -> StepOutcome {
         let goal = self.at_goal();
-        let collision = !goal && self.ego_collides();
-        StepOutcome {
-            reward: if goal {
-                cfg.goal_reward
-            } else if collision {
-                cfg.collision_reward
-            } else {
-                0.0
-            },
-            terminated: goal || collision,
-            truncated: self.t >= cfg.time_limit,
-            collision,
-            goal,
-        }
+        StepOutcome::new(goal, !goal && self.ego_collides(), self.t, cfg)
     }
 
     /// The ego is on the main lane at the road end.
