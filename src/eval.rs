@@ -6,7 +6,7 @@
 use crate::action::{KEEP, N_ACTIONS};
 use crate::belief::Belief;
 use crate::config::{ScenarioConfig, MAX_CARS};
-use crate::observation::neighbours_sorted;
+use crate::observation::{neighbours_sorted, OBS_DIM};
 use crate::par::Par;
 use crate::rng::{stream, Domain};
 use crate::scenario::Scenario;
@@ -14,6 +14,21 @@ use coopmerge_algos::stats::{mean_interval, wilson_interval, Z95};
 use rand::RngExt;
 use rayon::prelude::*;
 use serde::Serialize;
+
+/// A policy to evaluate: a built-in baseline or a greedy Q-network.
+#[derive(Debug, Clone)]
+pub enum Policy {
+    Baseline(BaselinePolicy),
+    /// greedy in the Q-values of a feed-forward network over the (normalised, belief-encoded)
+    /// observation; action = index of the first maximum + 1
+    Network(std::sync::Arc<coopmerge_algos::mlp::Mlp>),
+}
+
+impl From<BaselinePolicy> for Policy {
+    fn from(b: BaselinePolicy) -> Self {
+        Policy::Baseline(b)
+    }
+}
 
 /// Built-in baseline policies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -56,7 +71,7 @@ pub const FILTER_WARMUP_STEPS: u32 = 5;
 pub fn run_episode(
     mut sc: Scenario,
     cfg: &ScenarioConfig,
-    policy: BaselinePolicy,
+    policy: &Policy,
     rng: &mut crate::rng::Rng,
 ) -> EpisodeStats {
     let mut ret = 0.0;
@@ -65,8 +80,19 @@ pub fn run_episode(
     let mut filter = FilterStats::default();
     loop {
         let action = match policy {
-            BaselinePolicy::Keep => KEEP,
-            BaselinePolicy::Random => rng.random_range(1..=N_ACTIONS as u8),
+            Policy::Baseline(BaselinePolicy::Keep) => KEEP,
+            Policy::Baseline(BaselinePolicy::Random) => rng.random_range(1..=N_ACTIONS as u8),
+            Policy::Network(net) => {
+                let mut obs = [0.0f32; OBS_DIM];
+                sc.observe(cfg.observe_cooperation, &mut obs);
+                if let (Some(b), Some(bc)) = (&belief, &cfg.belief) {
+                    b.encode(&sc, bc.encoding, &mut obs);
+                }
+                let x: Vec<f64> = obs.iter().map(|&o| o as f64).collect();
+                net.greedy(&x)
+                    .expect("the network's input size was checked against 15") as u8
+                    + 1
+            }
         };
         let prev = sc;
         let o = sc.step(action, cfg);
@@ -190,16 +216,22 @@ pub fn summarise(eps: &[EpisodeStats]) -> EvalSummary {
 /// with the number of finished episodes from time to time (from any thread).
 pub fn evaluate_baseline(
     cfg: &ScenarioConfig,
-    policy: BaselinePolicy,
+    policy: impl Into<Policy>,
     episodes: usize,
     seed: u64,
     par: Par,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Vec<EpisodeStats> {
+    let policy: Policy = policy.into();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let one = |e: usize| {
         let sc = Scenario::sample(cfg, &mut stream(seed, e as u64, Domain::Scenario));
-        let stats = run_episode(sc, cfg, policy, &mut stream(seed, e as u64, Domain::Policy));
+        let stats = run_episode(
+            sc,
+            cfg,
+            &policy,
+            &mut stream(seed, e as u64, Domain::Policy),
+        );
         let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         if k % 64 == 0 || k == episodes {
             progress(k);

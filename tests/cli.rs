@@ -300,3 +300,33 @@ fn eval_and_bench_with_belief() {
     ]);
     assert!(out.status.success());
 }
+
+#[test]
+fn eval_of_a_network_policy_file() {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/reference/pretrained/policy_false.safetensors");
+    let out = coopmerge(&[
+        "eval",
+        "--policy",
+        p.to_str().unwrap(),
+        "--obs",
+        "plain",
+        "--episodes",
+        "50",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["obs"], "plain");
+    assert!(v["success_pct"].as_f64().unwrap() > 80.0);
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.safetensors");
+    std::fs::write(&bad, b"garbage").unwrap();
+    let out = coopmerge(&["eval", "--policy", bad.to_str().unwrap(), "--episodes", "5"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.safetensors"));
+}

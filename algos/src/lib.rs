@@ -1,7 +1,9 @@
 //! Environment-agnostic learners and planners for coopmerge.
 //!
 //! This crate never imports the simulator. Today it holds the evaluation statistics that every
-//! experiment reports (Wilson intervals for rates, Student-t intervals for means); the learner
-//! zoo (VecEnv and Learner traits, Q-networks, replay, DQN/DRQN, MCTS-DPW) builds on it.
+//! experiment reports (Wilson intervals for rates, Student-t intervals for means) and the
+//! feed-forward Q-network loader for external weights; the learner zoo (VecEnv and Learner
+//! traits, trainable Q-networks, replay, DQN/DRQN, MCTS-DPW) builds on it.
 
+pub mod mlp;
 pub mod stats;

@@ -2,17 +2,37 @@
 
 use super::progress::Progress;
 use super::ScenarioArgs;
+use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
-use coopmerge::eval::{evaluate_baseline, summarise, BaselinePolicy};
+use coopmerge::action::N_ACTIONS;
+use coopmerge::eval::{evaluate_baseline, summarise, BaselinePolicy, Policy};
+use coopmerge::observation::OBS_DIM;
 use coopmerge::par::Par;
+use coopmerge_algos::mlp::Mlp;
 use serde::Serialize;
+
+/// What the policy observes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObsMode {
+    /// the 15 features with the cooperation slots 0 (RL)
+    Plain,
+    /// the true cooperation levels in their slots (RL (FO))
+    Fo,
+    /// the belief in the cooperation slots (belief RL; `--belief` picks the filter/encoding)
+    Belief,
+}
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// policy to evaluate
-    #[arg(long, value_enum)]
-    policy: BaselinePolicy,
+    /// policy to evaluate: `keep`, `random`, or a Q-network file (safetensors, tensors l1.weight
+    /// [out, in], l1.bias, l2.*, ... in float32), acted on greedily
+    #[arg(long)]
+    policy: String,
+    /// what a network policy observes
+    #[arg(long, value_enum, default_value_t = ObsMode::Plain)]
+    obs: ObsMode,
     #[command(flatten)]
     scenario: ScenarioArgs,
     /// number of episodes (episode e starts from stream (seed, e))
@@ -34,7 +54,8 @@ struct Report<'a> {
     scenario: &'static str,
     #[serde(flatten)]
     summary: &'a coopmerge::eval::EvalSummary,
-    policy: BaselinePolicy,
+    policy: &'a str,
+    obs: ObsMode,
     seed: u64,
     min_cars: usize,
     max_cars: usize,
@@ -43,12 +64,36 @@ struct Report<'a> {
 pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes > 0, "--episodes must be at least 1");
     anyhow::ensure!(a.threads > 0, "--threads must be at least 1");
-    let cfg = a.scenario.resolve()?;
+    let mut cfg = a.scenario.resolve()?;
+    match a.obs {
+        ObsMode::Plain => {}
+        ObsMode::Fo => cfg.observe_cooperation = true,
+        ObsMode::Belief => {
+            if cfg.belief.is_none() {
+                cfg.belief = Some(coopmerge::belief::BeliefConfig::default());
+            }
+        }
+    }
+    let policy: Policy = match a.policy.as_str() {
+        "keep" => BaselinePolicy::Keep.into(),
+        "random" => BaselinePolicy::Random.into(),
+        path => {
+            let net = Mlp::load(std::path::Path::new(path))
+                .with_context(|| format!("--policy {path}"))?;
+            anyhow::ensure!(
+                net.inputs() == OBS_DIM && net.outputs() == N_ACTIONS,
+                "--policy {path}: the network maps {} inputs to {} outputs; merge-v0 needs {OBS_DIM} -> {N_ACTIONS}",
+                net.inputs(),
+                net.outputs()
+            );
+            Policy::Network(std::sync::Arc::new(net))
+        }
+    };
     let progress = Progress::new("eval", a.episodes, false);
     let start = std::time::Instant::now();
     let eps = evaluate_baseline(
         &cfg,
-        a.policy,
+        policy,
         a.episodes,
         a.seed,
         Par::threads(a.threads),
@@ -60,7 +105,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
         let r = Report {
             scenario: coopmerge::config::SCENARIO_ID,
             summary: &s,
-            policy: a.policy,
+            policy: &a.policy,
+            obs: a.obs,
             seed: a.seed,
             min_cars: cfg.min_cars,
             max_cars: cfg.max_cars,
@@ -68,7 +114,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "policy {:?}, {} episodes, {}-{} cars, seed {}",
+            "policy {}, {} episodes, {}-{} cars, seed {}",
             a.policy, s.episodes, cfg.min_cars, cfg.max_cars, a.seed
         );
         println!("{:<22} {:>10} {:>20}", "metric", "value", "95% interval");

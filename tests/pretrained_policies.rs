@@ -1,0 +1,122 @@
+//! The reference's pretrained Q-networks (shared/reference/pretrained, spec Appendix B): the
+//! loader reproduces their forward checks, and the RL agent evaluated greedily in `merge-v0`
+//! lands near the paper's RL row (2.09 % collisions, 46.95 steps, 0.78 % time-outs), which a
+//! faithful simulator must give (shared/reference/README.md).
+
+use coopmerge::config::{NegativeGap, ScenarioConfig};
+use coopmerge::eval::{evaluate_baseline, summarise, Policy};
+use coopmerge::par::Par;
+use coopmerge_algos::mlp::{Mlp, ModelError};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+fn pretrained(file: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/reference/pretrained")
+        .join(file);
+    assert!(
+        p.exists(),
+        "{} is missing: the shared/ folder must sit beside the checkout",
+        p.display()
+    );
+    p
+}
+
+#[test]
+fn forward_checks_of_both_networks() {
+    let text = std::fs::read_to_string(pretrained("forward_checks.json")).unwrap();
+    let checks: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let cases = checks["cases"].as_array().unwrap();
+    assert!(cases.len() >= 12);
+    for case in cases {
+        let net = Mlp::load(&pretrained(&format!(
+            "{}.safetensors",
+            case["policy"].as_str().unwrap()
+        )))
+        .unwrap();
+        assert_eq!((net.inputs(), net.outputs()), (15, 7));
+        let x: Vec<f64> = case["x"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let q = net.forward(&x).unwrap();
+        for (got, want) in q.iter().zip(case["q"].as_array().unwrap()) {
+            assert!(
+                (got - want.as_f64().unwrap()).abs() < 1e-6,
+                "{}: {got} vs {want}",
+                case["name"]
+            );
+        }
+        assert_eq!(
+            net.greedy(&x).unwrap() + 1,
+            case["action"].as_u64().unwrap() as usize,
+            "{}",
+            case["name"]
+        );
+    }
+}
+
+#[test]
+fn malformed_networks_get_clear_errors() {
+    let bytes = std::fs::read(pretrained("policy_false.safetensors")).unwrap();
+    assert!(matches!(
+        Mlp::from_safetensors(&bytes[..bytes.len() / 2]),
+        Err(ModelError::Format(_))
+    ));
+    let net = Mlp::from_safetensors(&bytes).unwrap();
+    assert!(matches!(
+        net.forward(&[0.0; 12]),
+        Err(ModelError::Input {
+            expected: 15,
+            got: 12
+        })
+    ));
+    let e =
+        Mlp::load(&pretrained("policy_false.safetensors").with_extension("missing")).unwrap_err();
+    assert!(e.to_string().contains("policy_false.missing"), "{e}");
+}
+
+#[test]
+fn pretrained_rl_policy_lands_near_the_papers_rl_row() {
+    let net = Arc::new(Mlp::load(&pretrained("policy_false.safetensors")).unwrap());
+    let cfg = ScenarioConfig::default();
+    let s = summarise(&evaluate_baseline(
+        &cfg,
+        Policy::Network(net.clone()),
+        400,
+        0,
+        Par::threads(2),
+        &|_| {},
+    ));
+    // Paper: 2.09 % collisions, 46.95 steps, 0.78 % time-outs. Bounds: about three standard
+    // errors of a 400-episode estimate around the paper's row.
+    assert!(s.collision_pct <= 4.5, "collisions {}", s.collision_pct);
+    assert!(
+        (43.5..=50.0).contains(&s.avg_steps),
+        "steps {}",
+        s.avg_steps
+    );
+    assert!(s.timeout_pct <= 2.5, "time-outs {}", s.timeout_pct);
+    // ADM 0.7.12's negative-headway braking makes the same agent visibly faster (spec 5.1:
+    // about 42 steps), which is why the paper era is the default.
+    let brake = ScenarioConfig {
+        idm_negative_gap: NegativeGap::Brake,
+        ..cfg
+    };
+    let b = summarise(&evaluate_baseline(
+        &brake,
+        Policy::Network(net),
+        400,
+        0,
+        Par::threads(2),
+        &|_| {},
+    ));
+    assert!(
+        b.avg_steps < s.avg_steps - 1.5,
+        "brake {} vs formula {}",
+        b.avg_steps,
+        s.avg_steps
+    );
+}
