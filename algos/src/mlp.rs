@@ -45,7 +45,10 @@ pub struct Mlp {
     pub layers: Vec<Dense>,
 }
 
-fn tensor_f32(st: &SafeTensors, name: &str) -> Result<Option<(Vec<usize>, Vec<f32>)>, ModelError> {
+/// A tensor's shape and float32 values.
+type Tensor = (Vec<usize>, Vec<f32>);
+
+fn tensor_f32(st: &SafeTensors, name: &str) -> Result<Option<Tensor>, ModelError> {
     let t = match st.tensor(name) {
         Ok(t) => t,
         Err(safetensors::SafeTensorError::TensorNotFound(_)) => return Ok(None),
