@@ -86,6 +86,15 @@ fn run_pair(
         assert_eq!(out_s.episode_length, out_b.episode_length);
         assert_eq!(bits(&out_s.final_obs), bits(&out_b.final_obs));
         assert_same_state(&scalar, &batch, step);
+        for i in 0..n_envs {
+            if let (Some(x), Some(y)) = (scalar.belief(i), batch.belief(i)) {
+                let (xb, yb): (Vec<u64>, Vec<u64>) = (
+                    x.estimates().iter().map(|t| t.to_bits()).collect(),
+                    y.estimates().iter().map(|t| t.to_bits()).collect(),
+                );
+                assert_eq!(xb, yb, "env {i} belief at step {step}");
+            }
+        }
         ended += out_s
             .terminated
             .iter()
@@ -140,6 +149,8 @@ fn batch_matches_scalar_under_every_option() {
 
 #[test]
 fn batch_matches_scalar_with_belief_filters() {
+    // 3 x 400 episodes: the SIMD-batched belief update equals the scalar one bit for bit, and
+    // the scalar one equals the literal re-simulation (tests/belief_filter.rs).
     use coopmerge::belief::{BeliefConfig, BeliefEncoding, FilterKind};
     let base = ScenarioConfig::with_traffic(Traffic::Dense);
     for belief in [

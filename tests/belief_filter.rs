@@ -302,3 +302,35 @@ fn vecenv_writes_the_belief_into_the_observation() {
         assert_eq!(out.obs[5], 0.0, "no car past the merge point: front absent");
     }
 }
+
+#[test]
+fn beliefs_are_kept_per_id_across_a_wrap_around() {
+    let cfg = ScenarioConfig::default();
+    // Car 2 yields in front of the ego (the worked example); car 3 is about to wrap.
+    let mut sc = worked_example();
+    sc.push_car(147.0, 5.0, 0.0, 5.0);
+    let mut b = Belief::new(&binary());
+    let prev = sc;
+    sc.step(7, &cfg);
+    b.update(&prev, 7, &sc, &cfg);
+    let theta2 = b.estimate(0);
+    assert!(theta2 > 0.7);
+    assert_eq!(
+        sc.car_s()[2],
+        0.0,
+        "car 4 wrapped to s = 0 and kept its id (index 2)"
+    );
+    // The next update still tracks car 2 at index 0 and leaves car 4's prior untouched.
+    let prev = sc;
+    sc.step(7, &cfg);
+    b.update(&prev, 7, &sc, &cfg);
+    assert!(b.estimate(0) >= theta2);
+    assert_eq!(b.estimate(2), PRIOR);
+    // Updates are independent across ids in the steady-state model: updating a car alone, from
+    // the same transition, gives the same value as updating every car in id order.
+    let mut all = [PRIOR; 3];
+    update_binary_literal(&prev, 7, &sc, &cfg, &mut all);
+    let mut only_car_2 = [PRIOR, 1.0, 1.0]; // locked cars are skipped
+    update_binary_literal(&prev, 7, &sc, &cfg, &mut only_car_2);
+    assert_eq!(all[0].to_bits(), only_car_2[0].to_bits());
+}
