@@ -5,5 +5,14 @@
 //! feed-forward Q-network loader for external weights; the learner zoo (VecEnv and Learner
 //! traits, trainable Q-networks, replay, DQN/DRQN, MCTS-DPW) builds on it.
 
+// Index loops over parallel SoA columns read better than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
+pub mod dqn;
+pub mod env;
+pub mod learner;
 pub mod mlp;
+pub mod qnet;
+pub mod replay;
 pub mod stats;
+pub mod testenv;

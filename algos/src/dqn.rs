@@ -1,0 +1,353 @@
+//! DQN and Double DQN (spec 9.2, 9.3) in one place: ε-greedy acting with the linear schedule,
+//! a uniform warm-up, a replay buffer (uniform or prioritized, behind one trait), one batch
+//! every `train_freq` env steps, a hard target copy every `target_update` env steps, and the
+//! loss. Defaults are the reference's settings (spec 9.1); `double_q` turns Double DQN on.
+
+use crate::env::EnvBatch;
+use crate::learner::Learner;
+use crate::qnet::{huber, Adam, QNet, QNetConfig, Workspace};
+use crate::replay::{
+    Batch, PrioritizedConfig, PrioritizedReplay, Replay, Transition, UniformReplay,
+};
+use rand::{RngExt, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// How the importance weight enters the loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LossKind {
+    /// mean Huber(w·δ): the reference's (the weight inside the Huber function)
+    HuberOfWeighted,
+    /// mean w·Huber(δ): the standard prioritized-replay loss
+    WeightedHuber,
+}
+
+/// DQN settings; `Default` is the reference's (spec 9.1, 9.3).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DqnConfig {
+    pub net: QNetConfig,
+    /// total env steps of the run (for the ε schedule)
+    pub max_steps: u64,
+    pub buffer_size: usize,
+    /// env steps of uniform random warm-up before learning
+    pub train_start: u64,
+    /// env steps per gradient step
+    pub train_freq: u64,
+    /// env steps per hard target copy
+    pub target_update: u64,
+    pub batch_size: usize,
+    pub gamma: f32,
+    pub eps_fraction: f64,
+    pub eps_end: f64,
+    pub double_q: bool,
+    /// prioritized replay options, or uniform replay when `None`
+    pub prioritized: Option<PrioritizedConfig>,
+    pub loss: LossKind,
+    /// clip the gradient to this global L2 norm (the reference does not clip)
+    pub max_grad_norm: Option<f32>,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        DqnConfig {
+            net: QNetConfig::default(),
+            max_steps: 3_000_000,
+            buffer_size: 400_000,
+            train_start: 1000,
+            train_freq: 4,
+            target_update: 5000,
+            batch_size: 32,
+            gamma: 0.95,
+            eps_fraction: 0.5,
+            eps_end: 0.01,
+            double_q: true,
+            prioritized: Some(PrioritizedConfig::default()),
+            loss: LossKind::HuberOfWeighted,
+            max_grad_norm: None,
+        }
+    }
+}
+
+/// ε(t) = 1 − (1 − ε_end)·t / (fraction·T) until fraction·T, then ε_end (spec 9.2).
+pub fn epsilon(t: u64, max_steps: u64, fraction: f64, eps_end: f64) -> f64 {
+    let horizon = fraction * max_steps as f64;
+    if (t as f64) < horizon {
+        1.0 - (1.0 - eps_end) * t as f64 / horizon
+    } else {
+        eps_end
+    }
+}
+
+/// A DQN / Double DQN learner.
+pub struct Dqn {
+    pub cfg: DqnConfig,
+    pub online: QNet,
+    pub target: QNet,
+    adam: Adam,
+    replay: Box<dyn Replay + Send>,
+    rng: Xoshiro256PlusPlus,
+    n_actions: usize,
+    obs_dim: usize,
+    env_steps: u64,
+    /// env steps already accounted for by updates / target copies
+    trained_until: u64,
+    targeted_until: u64,
+    ws_online: Workspace,
+    ws_target: Workspace,
+    batch: Batch,
+    grad: Vec<f32>,
+    d_out: Vec<f32>,
+    td: Vec<f32>,
+}
+
+impl Dqn {
+    pub fn new(obs_dim: usize, n_actions: usize, mut cfg: DqnConfig, seed: u64) -> Self {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        cfg.net.sizes[0] = obs_dim;
+        *cfg.net.sizes.last_mut().unwrap() = n_actions;
+        let online = QNet::new(&cfg.net.sizes, &mut rng);
+        let replay: Box<dyn Replay + Send> = match &cfg.prioritized {
+            Some(p) => Box::new(PrioritizedReplay::new(cfg.buffer_size, obs_dim, p.clone())),
+            None => Box::new(UniformReplay::new(cfg.buffer_size, obs_dim)),
+        };
+        let n_params = online.params.len();
+        Dqn {
+            adam: Adam::new(n_params, &cfg.net),
+            target: online.clone(),
+            online,
+            replay,
+            rng,
+            n_actions,
+            obs_dim,
+            env_steps: 0,
+            trained_until: 0,
+            targeted_until: 0,
+            ws_online: Workspace::default(),
+            ws_target: Workspace::default(),
+            batch: Batch::default(),
+            grad: vec![0.0; n_params],
+            d_out: Vec::new(),
+            td: Vec::new(),
+            cfg,
+        }
+    }
+
+    /// Current exploration rate.
+    pub fn epsilon(&self) -> f64 {
+        epsilon(
+            self.env_steps,
+            self.cfg.max_steps,
+            self.cfg.eps_fraction,
+            self.cfg.eps_end,
+        )
+    }
+
+    /// One gradient step on a sampled batch; returns the mean loss.
+    fn train_batch(&mut self) -> f32 {
+        let (b, na, gamma) = (self.cfg.batch_size, self.n_actions, self.cfg.gamma);
+        self.replay.sample(b, &mut self.rng, &mut self.batch);
+        // Target: y = r + (1 − terminated)·γ·Q_target(o′, a*), a* from the online net (Double
+        // DQN) or the target net (DQN).
+        self.target
+            .forward(&self.batch.next_obs, b, &mut self.ws_target);
+        let q_next_target = self.ws_target.output(b).to_vec();
+        let a_star: Vec<usize> = if self.cfg.double_q {
+            self.online
+                .forward(&self.batch.next_obs, b, &mut self.ws_online);
+            self.ws_online
+                .output(b)
+                .chunks_exact(na)
+                .map(argmax)
+                .collect()
+        } else {
+            q_next_target.chunks_exact(na).map(argmax).collect()
+        };
+        // Loss on Q_online(o, a): its activations stay in the workspace for the backward pass.
+        self.online.forward(&self.batch.obs, b, &mut self.ws_online);
+        let q = self.ws_online.output(b);
+        self.d_out.clear();
+        self.d_out.resize(b * na, 0.0);
+        self.td.clear();
+        let mut loss = 0.0;
+        for i in 0..b {
+            let bootstrap = if self.batch.terminated[i] {
+                0.0
+            } else {
+                gamma * q_next_target[i * na + a_star[i]]
+            };
+            let y = self.batch.reward[i] + bootstrap;
+            let a = self.batch.action[i] as usize;
+            let delta = q[i * na + a] - y;
+            let w = self.batch.weight[i];
+            let (l, dl) = match self.cfg.loss {
+                LossKind::HuberOfWeighted => {
+                    let (l, g) = huber(w * delta);
+                    (l, g * w)
+                }
+                LossKind::WeightedHuber => {
+                    let (l, g) = huber(delta);
+                    (w * l, w * g)
+                }
+            };
+            loss += l / b as f32;
+            self.d_out[i * na + a] = dl / b as f32;
+            self.td.push(delta);
+        }
+        self.online
+            .backward(&self.d_out, b, &mut self.ws_online, &mut self.grad);
+        if let Some(max) = self.cfg.max_grad_norm {
+            let norm = self.grad.iter().map(|g| g * g).sum::<f32>().sqrt();
+            if norm > max {
+                self.grad.iter_mut().for_each(|g| *g *= max / norm);
+            }
+        }
+        self.adam.step(&mut self.online.params, &self.grad);
+        self.replay.update_priorities(&self.batch.index, &self.td);
+        loss
+    }
+}
+
+fn argmax(q: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in q.iter().enumerate() {
+        if v > q[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+impl Learner for Dqn {
+    fn act(&mut self, obs: &[f32], n: usize, explore: bool, actions: &mut [u8]) {
+        let eps = if !explore {
+            0.0
+        } else if self.env_steps < self.cfg.train_start {
+            1.0
+        } else {
+            self.epsilon()
+        };
+        self.online.forward(obs, n, &mut self.ws_online);
+        let q = self.ws_online.output(n);
+        for (i, a) in actions.iter_mut().enumerate().take(n) {
+            *a = if eps > 0.0 && self.rng.random::<f64>() < eps {
+                self.rng.random_range(0..self.n_actions) as u8
+            } else {
+                argmax(&q[i * self.n_actions..(i + 1) * self.n_actions]) as u8
+            };
+        }
+    }
+
+    fn observe(&mut self, obs: &[f32], actions: &[u8], out: &EnvBatch) {
+        let d = self.obs_dim;
+        for (i, &action) in actions.iter().enumerate() {
+            let next = if out.has_final_obs[i] {
+                &out.final_obs[i * d..(i + 1) * d]
+            } else {
+                &out.obs[i * d..(i + 1) * d]
+            };
+            self.replay.push(Transition {
+                obs: &obs[i * d..(i + 1) * d],
+                action,
+                reward: out.reward[i],
+                next_obs: next,
+                terminated: out.terminated[i],
+            });
+        }
+        self.env_steps += actions.len() as u64;
+    }
+
+    fn update(&mut self) -> Option<f32> {
+        let mut loss = None;
+        // One batch per `train_freq` env steps past the warm-up, however many envs step at once.
+        while self.env_steps >= self.cfg.train_start
+            && self.trained_until + self.cfg.train_freq <= self.env_steps
+        {
+            self.trained_until += self.cfg.train_freq;
+            if self.trained_until >= self.cfg.train_start {
+                loss = Some(self.train_batch());
+            }
+        }
+        while self.targeted_until + self.cfg.target_update <= self.env_steps {
+            self.targeted_until += self.cfg.target_update;
+            self.target.params.copy_from_slice(&self.online.params);
+        }
+        loss
+    }
+
+    fn episode_start(&mut self, _env: usize) {}
+
+    fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::VecEnv;
+    use crate::learner::train;
+    use crate::testenv::Chain;
+
+    #[test]
+    fn epsilon_schedule_spec_9_2() {
+        assert!((epsilon(750_000, 3_000_000, 0.5, 0.01) - 0.505).abs() < 1e-12);
+        assert_eq!(epsilon(0, 3_000_000, 0.5, 0.01), 1.0);
+        assert_eq!(epsilon(2_000_000, 3_000_000, 0.5, 0.01), 0.01);
+    }
+
+    fn solves_chain(double_q: bool, prioritized: bool) {
+        let mut env = Chain::new(4, 8, 30);
+        let cfg = DqnConfig {
+            net: QNetConfig {
+                sizes: vec![8, 32, 2],
+                learning_rate: 1e-3,
+                ..QNetConfig::default()
+            },
+            max_steps: 12_000,
+            buffer_size: 10_000,
+            train_start: 500,
+            train_freq: 1,
+            target_update: 200,
+            double_q,
+            prioritized: prioritized.then(PrioritizedConfig::default),
+            ..DqnConfig::default()
+        };
+        let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg, 7);
+        let greedy_right = |dqn: &mut Dqn| {
+            (1..7)
+                .filter(|&cell| {
+                    let mut obs = vec![0.0f32; 8];
+                    obs[cell] = 1.0;
+                    let mut a = [9u8];
+                    dqn.act(&obs, 1, false, &mut a);
+                    a[0] == 1
+                })
+                .count()
+        };
+        assert!(
+            greedy_right(&mut dqn) < 6,
+            "the untrained network must not already solve it"
+        );
+        train(&mut dqn, &mut env, 12_000, 0, |_| {}).unwrap();
+        // Greedy from every interior cell: always right.
+        for cell in 1..7 {
+            let mut obs = vec![0.0f32; 8];
+            obs[cell] = 1.0;
+            let mut a = [9u8];
+            dqn.act(&obs, 1, false, &mut a);
+            assert_eq!(
+                a[0], 1,
+                "cell {cell}: double {double_q}, prioritized {prioritized}"
+            );
+        }
+    }
+
+    #[test]
+    fn dqn_solves_the_chain() {
+        solves_chain(false, false);
+    }
+
+    #[test]
+    fn double_dqn_with_prioritized_replay_solves_the_chain() {
+        solves_chain(true, true);
+    }
+}

@@ -1,0 +1,352 @@
+//! The native CPU Q-network: an MLP (default 15 -> 64 -> 32 -> 7, ReLU, identity output) with
+//! Glorot-uniform weights and zero biases as Flux initialises them, batched forward and backward
+//! passes, and Adam (β = 0.9 / 0.999, ε = 1e-8, as Flux's ADAM) (spec 9.1). f32 throughout;
+//! every buffer lives in the network or its workspace, so an update allocates nothing.
+
+use rand::RngExt;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// Layer sizes and the optimiser's constants.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QNetConfig {
+    /// layer widths, input first, output (number of actions) last
+    pub sizes: Vec<usize>,
+    /// Adam step size
+    pub learning_rate: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub epsilon: f32,
+}
+
+impl Default for QNetConfig {
+    fn default() -> Self {
+        QNetConfig {
+            sizes: vec![15, 64, 32, 7],
+            learning_rate: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+        }
+    }
+}
+
+/// Parameters of an MLP, flat: W1 [out x in] row-major, b1, W2, b2, ...
+#[derive(Debug, Clone, PartialEq)]
+pub struct QNet {
+    pub sizes: Vec<usize>,
+    pub params: Vec<f32>,
+    /// start of each layer's weights in `params`; its bias follows the weights
+    offsets: Vec<usize>,
+}
+
+impl QNet {
+    /// Glorot-uniform weights U(±√(6/(in+out))) and zero biases.
+    pub fn new(sizes: &[usize], rng: &mut Xoshiro256PlusPlus) -> Self {
+        assert!(
+            sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),
+            "an MLP needs at least two positive widths"
+        );
+        let mut offsets = Vec::new();
+        let mut params = Vec::new();
+        for w in sizes.windows(2) {
+            let (inp, out) = (w[0], w[1]);
+            offsets.push(params.len());
+            let a = (6.0 / (inp + out) as f32).sqrt();
+            params.extend((0..inp * out).map(|_| rng.random_range(-a..a)));
+            params.extend(std::iter::repeat_n(0.0, out));
+        }
+        QNet {
+            sizes: sizes.to_vec(),
+            params,
+            offsets,
+        }
+    }
+
+    /// A network from explicit parameters in the flat layout.
+    pub fn from_params(sizes: &[usize], params: Vec<f32>) -> Option<Self> {
+        let mut offsets = Vec::new();
+        let mut n = 0;
+        for w in sizes.windows(2) {
+            offsets.push(n);
+            n += w[0] * w[1] + w[1];
+        }
+        (n == params.len() && sizes.len() >= 2).then(|| QNet {
+            sizes: sizes.to_vec(),
+            params,
+            offsets,
+        })
+    }
+
+    pub fn n_layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    pub fn inputs(&self) -> usize {
+        self.sizes[0]
+    }
+
+    pub fn outputs(&self) -> usize {
+        *self.sizes.last().unwrap()
+    }
+
+    /// (weights, bias) of layer l.
+    pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
+        let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
+        let o = self.offsets[l];
+        (
+            &self.params[o..o + inp * out],
+            &self.params[o + inp * out..o + inp * out + out],
+        )
+    }
+
+    /// Q-values of a batch: `x` is [b x inputs], the result goes to `ws.output(b)`.
+    pub fn forward(&self, x: &[f32], b: usize, ws: &mut Workspace) {
+        ws.ensure(self, b);
+        ws.acts[0][..b * self.inputs()].copy_from_slice(&x[..b * self.inputs()]);
+        for l in 0..self.n_layers() {
+            let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, bias) = self.layer(l);
+            let (head, tail) = ws.acts.split_at_mut(l + 1);
+            let (xin, xout) = (&head[l][..b * inp], &mut tail[0][..b * out]);
+            let last = l + 1 == self.n_layers();
+            for r in 0..b {
+                let xi = &xin[r * inp..(r + 1) * inp];
+                for o in 0..out {
+                    let z = bias[o] + dot(&w[o * inp..(o + 1) * inp], xi);
+                    xout[r * out + o] = if last { z } else { z.max(0.0) };
+                }
+            }
+        }
+    }
+
+    /// Gradient of the loss whose derivative with respect to the outputs of the last
+    /// `forward` is `d_out` [b x outputs]; the result goes to `grad` (same layout as `params`).
+    pub fn backward(&self, d_out: &[f32], b: usize, ws: &mut Workspace, grad: &mut [f32]) {
+        grad.fill(0.0);
+        let nl = self.n_layers();
+        ws.delta[nl][..b * self.outputs()].copy_from_slice(&d_out[..b * self.outputs()]);
+        for l in (0..nl).rev() {
+            let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, _) = self.layer(l);
+            let o = self.offsets[l];
+            let (gw, gb) = grad[o..o + inp * out + out].split_at_mut(inp * out);
+            let xin = &ws.acts[l][..b * inp];
+            let (dlo, dhi) = ws.delta.split_at_mut(l + 1);
+            let dz = &dhi[0][..b * out];
+            for r in 0..b {
+                let xi = &xin[r * inp..(r + 1) * inp];
+                for j in 0..out {
+                    let g = dz[r * out + j];
+                    if g != 0.0 {
+                        gb[j] += g;
+                        axpy(g, xi, &mut gw[j * inp..(j + 1) * inp]);
+                    }
+                }
+            }
+            if l > 0 {
+                // Through the weights, then the ReLU of the layer below (its output > 0).
+                let dx = &mut dlo[l][..b * inp];
+                dx.fill(0.0);
+                for r in 0..b {
+                    for j in 0..out {
+                        let g = dz[r * out + j];
+                        if g != 0.0 {
+                            axpy(
+                                g,
+                                &w[j * inp..(j + 1) * inp],
+                                &mut dx[r * inp..(r + 1) * inp],
+                            );
+                        }
+                    }
+                    for (d, &a) in dx[r * inp..(r + 1) * inp]
+                        .iter_mut()
+                        .zip(&xin[r * inp..(r + 1) * inp])
+                    {
+                        if a <= 0.0 {
+                            *d = 0.0;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    // Eight partial sums let the compiler vectorise without reassociating a single sum.
+    let mut acc = [0.0f32; 8];
+    let n = a.len() / 8 * 8;
+    for (ca, cb) in a[..n].chunks_exact(8).zip(b[..n].chunks_exact(8)) {
+        for k in 0..8 {
+            acc[k] += ca[k] * cb[k];
+        }
+    }
+    let mut s = acc.iter().sum::<f32>();
+    for k in n..a.len() {
+        s += a[k] * b[k];
+    }
+    s
+}
+
+#[inline]
+fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    for (yi, &xi) in y.iter_mut().zip(x) {
+        *yi += alpha * xi;
+    }
+}
+
+/// Activations and deltas of a batch, reused across calls.
+#[derive(Debug, Clone, Default)]
+pub struct Workspace {
+    acts: Vec<Vec<f32>>,
+    delta: Vec<Vec<f32>>,
+    batch: usize,
+}
+
+impl Workspace {
+    fn ensure(&mut self, net: &QNet, b: usize) {
+        if self.acts.len() != net.sizes.len() || self.batch < b {
+            self.acts = net.sizes.iter().map(|&s| vec![0.0; s * b]).collect();
+            self.delta = net.sizes.iter().map(|&s| vec![0.0; s * b]).collect();
+            self.batch = b;
+        }
+    }
+
+    /// The outputs of the last forward pass, [b x outputs].
+    pub fn output(&self, b: usize) -> &[f32] {
+        let last = self.acts.last().expect("forward first");
+        &last[..b * (last.len() / self.batch)]
+    }
+}
+
+/// Adam state for one parameter vector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam {
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    pub t: u64,
+    pub learning_rate: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub epsilon: f32,
+}
+
+impl Adam {
+    pub fn new(n: usize, cfg: &QNetConfig) -> Self {
+        Adam {
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+            learning_rate: cfg.learning_rate,
+            beta1: cfg.beta1,
+            beta2: cfg.beta2,
+            epsilon: cfg.epsilon,
+        }
+    }
+
+    /// One step: p -= lr · m̂ / (√v̂ + ε).
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        self.t += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let c1 = 1.0 - b1.powi(self.t.min(i32::MAX as u64) as i32);
+        let c2 = 1.0 - b2.powi(self.t.min(i32::MAX as u64) as i32);
+        for ((p, &g), (m, v)) in params
+            .iter_mut()
+            .zip(grad)
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+        {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= self.learning_rate * (*m / c1) / ((*v / c2).sqrt() + self.epsilon);
+        }
+    }
+}
+
+/// Huber loss with threshold 1 and its derivative.
+#[inline]
+pub fn huber(x: f32) -> (f32, f32) {
+    if x.abs() <= 1.0 {
+        (0.5 * x * x, x)
+    } else {
+        (x.abs() - 0.5, x.signum())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn loss(net: &QNet, x: &[f32], b: usize, ws: &mut Workspace, target: &[f32]) -> f32 {
+        net.forward(x, b, ws);
+        ws.output(b)
+            .iter()
+            .zip(target)
+            .map(|(q, t)| huber(q - t).0)
+            .sum()
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        let net = QNet::new(&[5, 8, 6, 3], &mut rng);
+        let b = 4;
+        let x: Vec<f32> = (0..b * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let target: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let mut ws = Workspace::default();
+        net.forward(&x, b, &mut ws);
+        let d_out: Vec<f32> = ws
+            .output(b)
+            .iter()
+            .zip(&target)
+            .map(|(q, t)| huber(q - t).1)
+            .collect();
+        let mut grad = vec![0.0; net.params.len()];
+        net.backward(&d_out, b, &mut ws, &mut grad);
+        let h = 1e-3f32;
+        let mut checked = 0;
+        for k in (0..net.params.len()).step_by(3) {
+            let mut p = net.clone();
+            p.params[k] += h;
+            let up = loss(&p, &x, b, &mut ws, &target);
+            p.params[k] -= 2.0 * h;
+            let down = loss(&p, &x, b, &mut ws, &target);
+            let fd = (up - down) / (2.0 * h);
+            assert!(
+                (fd - grad[k]).abs() <= 2e-2 * (1.0 + fd.abs()),
+                "param {k}: fd {fd} vs {}",
+                grad[k]
+            );
+            checked += 1;
+        }
+        assert!(checked > 30);
+    }
+
+    #[test]
+    fn glorot_bounds_and_zero_biases() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let net = QNet::new(&[15, 64, 32, 7], &mut rng);
+        let (w, b) = net.layer(0);
+        let a = (6.0f32 / 79.0).sqrt();
+        assert!(w.iter().all(|x| x.abs() <= a) && b.iter().all(|&x| x == 0.0));
+        assert_eq!(net.params.len(), 15 * 64 + 64 + 64 * 32 + 32 + 32 * 7 + 7);
+    }
+
+    #[test]
+    fn adam_moves_against_the_gradient_by_about_the_learning_rate() {
+        let mut p = vec![1.0f32, -1.0];
+        let mut adam = Adam::new(
+            2,
+            &QNetConfig {
+                learning_rate: 0.01,
+                ..QNetConfig::default()
+            },
+        );
+        adam.step(&mut p, &[2.0, -0.5]);
+        assert!(
+            (p[0] - 0.99).abs() < 1e-6 && (p[1] + 0.99).abs() < 1e-6,
+            "{p:?}"
+        );
+    }
+}

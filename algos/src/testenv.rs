@@ -1,0 +1,89 @@
+//! Small environments for testing learners, written here so the learners' tests need no
+//! simulator: a chain MDP whose far end pays more than its near end.
+
+use crate::env::{EnvBatch, EnvError, VecEnv};
+
+/// A chain of `length` cells, start at cell 1, observation = one-hot cell. Action 0 moves left,
+/// 1 right. Cell 0 ends the episode with reward 0.1, the last cell with reward 1; time-out after
+/// `limit` steps. With γ = 0.95 the optimal policy always moves right.
+#[derive(Debug, Clone)]
+pub struct Chain {
+    pub length: usize,
+    pub limit: u32,
+    pos: Vec<usize>,
+    t: Vec<u32>,
+    ret: Vec<f32>,
+}
+
+impl Chain {
+    pub fn new(n_envs: usize, length: usize, limit: u32) -> Self {
+        assert!(length >= 3);
+        Chain {
+            length,
+            limit,
+            pos: vec![1; n_envs],
+            t: vec![0; n_envs],
+            ret: vec![0.0; n_envs],
+        }
+    }
+
+    fn write_obs(&self, i: usize, row: &mut [f32]) {
+        row.fill(0.0);
+        row[self.pos[i]] = 1.0;
+    }
+}
+
+impl VecEnv for Chain {
+    fn n_envs(&self) -> usize {
+        self.pos.len()
+    }
+    fn obs_dim(&self) -> usize {
+        self.length
+    }
+    fn n_actions(&self) -> usize {
+        2
+    }
+    fn reset(&mut self, _seed: u64, out: &mut EnvBatch) -> Result<(), EnvError> {
+        let d = self.length;
+        for i in 0..self.n_envs() {
+            self.pos[i] = 1;
+            self.t[i] = 0;
+            self.ret[i] = 0.0;
+            self.write_obs(i, &mut out.obs[i * d..(i + 1) * d]);
+        }
+        Ok(())
+    }
+    fn step(&mut self, actions: &[u8], out: &mut EnvBatch) -> Result<(), EnvError> {
+        let d = self.length;
+        for i in 0..self.n_envs() {
+            match actions[i] {
+                0 => self.pos[i] -= 1,
+                1 => self.pos[i] += 1,
+                a => return Err(format!("env {i}: action {a} is not 0 or 1").into()),
+            }
+            self.t[i] += 1;
+            let (r, term) = match self.pos[i] {
+                0 => (0.1, true),
+                p if p == d - 1 => (1.0, true),
+                _ => (0.0, false),
+            };
+            let trunc = !term && self.t[i] >= self.limit;
+            self.ret[i] += r;
+            out.reward[i] = r;
+            out.terminated[i] = term;
+            out.truncated[i] = trunc;
+            out.episode_return[i] = self.ret[i];
+            out.episode_length[i] = self.t[i];
+            out.has_final_obs[i] = term || trunc;
+            if term || trunc {
+                let (a, b) = (i * d, (i + 1) * d);
+                self.write_obs(i, &mut out.final_obs[a..b]);
+                self.pos[i] = 1;
+                self.t[i] = 0;
+                self.ret[i] = 0.0;
+            }
+            self.write_obs(i, &mut out.obs[i * d..(i + 1) * d]);
+        }
+        Ok(())
+    }
+}
