@@ -22,6 +22,7 @@ pub mod collision;
 pub mod config;
 pub mod eval;
 pub mod geometry;
+pub mod learn;
 pub mod observation;
 pub mod par;
 pub mod rng;

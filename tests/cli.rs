@@ -330,3 +330,58 @@ fn eval_of_a_network_policy_file() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("bad.safetensors"));
 }
+
+#[test]
+fn train_smoke_run_writes_a_loadable_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let out = coopmerge(&[
+        "train",
+        "--algo",
+        "ddqn",
+        "--steps",
+        "3000",
+        "--envs",
+        "4",
+        "--eval-episodes",
+        "20",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "command.txt",
+        "scenario.toml",
+        "train.json",
+        "metrics.csv",
+        "policy.safetensors",
+        "eval.json",
+    ] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert!(metrics.starts_with("env_steps,episodes,charts/episodic_return"));
+    assert!(metrics.lines().count() >= 3);
+    let eval: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(eval["eval"]["episodes"], 20);
+    // The saved network is a valid --policy for eval.
+    let p = run.join("policy.safetensors");
+    let out = coopmerge(&[
+        "eval",
+        "--policy",
+        p.to_str().unwrap(),
+        "--episodes",
+        "5",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

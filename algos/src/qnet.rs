@@ -172,6 +172,39 @@ impl QNet {
     }
 }
 
+impl QNet {
+    /// The network as safetensors in the PyTorch `nn.Linear` layout (`l1.weight` [out, in],
+    /// `l1.bias`, `l2.*`, ...), which `mlp::Mlp` and external tools load.
+    pub fn to_safetensors(&self) -> Vec<u8> {
+        let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for l in 0..self.n_layers() {
+            let (w, b) = self.layer(l);
+            let bytes = |x: &[f32]| x.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
+            bufs.push((
+                format!("l{}.weight", l + 1),
+                vec![self.sizes[l + 1], self.sizes[l]],
+                bytes(w),
+            ));
+            bufs.push((
+                format!("l{}.bias", l + 1),
+                vec![self.sizes[l + 1]],
+                bytes(b),
+            ));
+        }
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bufs
+            .iter()
+            .map(|(n, s, d)| {
+                (
+                    n.clone(),
+                    safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d)
+                        .expect("shape matches data"),
+                )
+            })
+            .collect();
+        safetensors::tensor::serialize(views, None).expect("in-memory serialisation cannot fail")
+    }
+}
+
 #[inline]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     // Eight partial sums let the compiler vectorise without reassociating a single sum.
@@ -321,6 +354,22 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 30);
+    }
+
+    #[test]
+    fn safetensors_export_loads_back_with_the_same_q_values() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let net = QNet::new(&[15, 64, 32, 7], &mut rng);
+        let loaded = crate::mlp::Mlp::from_safetensors(&net.to_safetensors()).unwrap();
+        let x: Vec<f32> = (0..15).map(|k| k as f32 / 10.0 - 0.7).collect();
+        let mut ws = Workspace::default();
+        net.forward(&x, 1, &mut ws);
+        let q = loaded
+            .forward(&x.iter().map(|&v| v as f64).collect::<Vec<_>>())
+            .unwrap();
+        for (a, b) in ws.output(1).iter().zip(&q) {
+            assert!((*a as f64 - b).abs() < 1e-5, "{a} vs {b}");
+        }
     }
 
     #[test]

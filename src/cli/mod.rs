@@ -1,9 +1,10 @@
 //! Command-line interface (clap): `rollout`, `eval`, `bench`.
 
 mod bench;
-mod eval;
+pub(crate) mod eval;
 mod progress;
 mod rollout;
+mod train;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
@@ -29,6 +30,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Measure throughput
     Bench(bench::BenchArgs),
+    /// Train DQN / Double DQN on merge-v0 and evaluate the result greedily
+    Train(train::TrainArgs),
 }
 
 /// Scenario options shared by subcommands.
@@ -70,5 +73,6 @@ pub fn run() -> Result<()> {
         Command::Rollout(a) => rollout::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Train(a) => train::run(a),
     }
 }
