@@ -214,6 +214,7 @@ fn every_subcommand_has_help() {
         vec!["eval", "--help"],
         vec!["bench", "--help"],
         vec!["bench", "env", "--help"],
+        vec!["train", "--help"],
     ] {
         let out = coopmerge(&args);
         assert!(out.status.success());
