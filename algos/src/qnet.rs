@@ -30,7 +30,8 @@ impl Default for QNetConfig {
     }
 }
 
-/// Parameters of an MLP, flat: W1 [out x in] row-major, b1, W2, b2, ...
+/// Parameters of an MLP, flat: W1 stored input-major [in x out] (so the batched products run
+/// along contiguous output rows), b1, W2, b2, ...; `to_safetensors` writes PyTorch's [out, in].
 #[derive(Debug, Clone, PartialEq)]
 pub struct QNet {
     pub sizes: Vec<usize>,
@@ -89,7 +90,7 @@ impl QNet {
         *self.sizes.last().unwrap()
     }
 
-    /// (weights, bias) of layer l.
+    /// (weights [in x out], bias) of layer l.
     pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
         let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
         let o = self.offsets[l];
@@ -110,10 +111,16 @@ impl QNet {
             let (xin, xout) = (&head[l][..b * inp], &mut tail[0][..b * out]);
             let last = l + 1 == self.n_layers();
             for r in 0..b {
-                let xi = &xin[r * inp..(r + 1) * inp];
-                for o in 0..out {
-                    let z = bias[o] + dot(&w[o * inp..(o + 1) * inp], xi);
-                    xout[r * out + o] = if last { z } else { z.max(0.0) };
+                let z = &mut xout[r * out..(r + 1) * out];
+                z.copy_from_slice(bias);
+                for (i, &xi) in xin[r * inp..(r + 1) * inp].iter().enumerate() {
+                    // ReLU outputs are often exactly 0: skip their rows.
+                    if xi != 0.0 {
+                        axpy(xi, &w[i * out..(i + 1) * out], z);
+                    }
+                }
+                if !last {
+                    z.iter_mut().for_each(|v| *v = v.max(0.0));
                 }
             }
         }
@@ -134,37 +141,25 @@ impl QNet {
             let (dlo, dhi) = ws.delta.split_at_mut(l + 1);
             let dz = &dhi[0][..b * out];
             for r in 0..b {
-                let xi = &xin[r * inp..(r + 1) * inp];
-                for j in 0..out {
-                    let g = dz[r * out + j];
-                    if g != 0.0 {
-                        gb[j] += g;
-                        axpy(g, xi, &mut gw[j * inp..(j + 1) * inp]);
+                let dzr = &dz[r * out..(r + 1) * out];
+                axpy(1.0, dzr, gb);
+                for (i, &xi) in xin[r * inp..(r + 1) * inp].iter().enumerate() {
+                    if xi != 0.0 {
+                        axpy(xi, dzr, &mut gw[i * out..(i + 1) * out]);
                     }
                 }
             }
             if l > 0 {
                 // Through the weights, then the ReLU of the layer below (its output > 0).
                 let dx = &mut dlo[l][..b * inp];
-                dx.fill(0.0);
                 for r in 0..b {
-                    for j in 0..out {
-                        let g = dz[r * out + j];
-                        if g != 0.0 {
-                            axpy(
-                                g,
-                                &w[j * inp..(j + 1) * inp],
-                                &mut dx[r * inp..(r + 1) * inp],
-                            );
-                        }
-                    }
-                    for (d, &a) in dx[r * inp..(r + 1) * inp]
-                        .iter_mut()
-                        .zip(&xin[r * inp..(r + 1) * inp])
-                    {
-                        if a <= 0.0 {
-                            *d = 0.0;
-                        }
+                    let dzr = &dz[r * out..(r + 1) * out];
+                    for i in 0..inp {
+                        dx[r * inp + i] = if xin[r * inp + i] > 0.0 {
+                            dot(&w[i * out..(i + 1) * out], dzr)
+                        } else {
+                            0.0
+                        };
                     }
                 }
             }
@@ -177,19 +172,15 @@ impl QNet {
     /// `l1.bias`, `l2.*`, ...), which `mlp::Mlp` and external tools load.
     pub fn to_safetensors(&self) -> Vec<u8> {
         let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        let bytes = |x: &[f32]| x.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
         for l in 0..self.n_layers() {
             let (w, b) = self.layer(l);
-            let bytes = |x: &[f32]| x.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
-            bufs.push((
-                format!("l{}.weight", l + 1),
-                vec![self.sizes[l + 1], self.sizes[l]],
-                bytes(w),
-            ));
-            bufs.push((
-                format!("l{}.bias", l + 1),
-                vec![self.sizes[l + 1]],
-                bytes(b),
-            ));
+            let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
+            let torch: Vec<f32> = (0..out)
+                .flat_map(|o| (0..inp).map(move |i| w[i * out + o]))
+                .collect();
+            bufs.push((format!("l{}.weight", l + 1), vec![out, inp], bytes(&torch)));
+            bufs.push((format!("l{}.bias", l + 1), vec![out], bytes(b)));
         }
         let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bufs
             .iter()
@@ -212,7 +203,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len() / 8 * 8;
     for (ca, cb) in a[..n].chunks_exact(8).zip(b[..n].chunks_exact(8)) {
         for k in 0..8 {
-            acc[k] += ca[k] * cb[k];
+            acc[k] = ca[k].mul_add(cb[k], acc[k]);
         }
     }
     let mut s = acc.iter().sum::<f32>();
@@ -224,8 +215,10 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 #[inline]
 fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    // `mul_add` is one fused instruction where the CPU has FMA (and exactly the same value
+    // in software elsewhere), so results do not depend on the machine.
     for (yi, &xi) in y.iter_mut().zip(x) {
-        *yi += alpha * xi;
+        *yi = alpha.mul_add(xi, *yi);
     }
 }
 
