@@ -251,7 +251,7 @@ impl Evidence {
 }
 
 /// Per-car belief of one env.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Belief {
     kind: FilterKind,
     /// Pr(c = 1) per car (binary), or the posterior mean (grid)

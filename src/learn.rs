@@ -40,6 +40,44 @@ impl MergeVecEnv {
         })
     }
 
+    /// Write the envs' full state to `dir/env.json` (atomically).
+    pub fn save(
+        &self,
+        dir: &std::path::Path,
+    ) -> Result<(), coopmerge_algos::checkpoint::CheckpointError> {
+        let o = *self.outcomes.lock().expect("outcome counts");
+        let doc = serde_json::json!({
+            "version": coopmerge_algos::checkpoint::FORMAT_VERSION,
+            "env": self.env.snapshot(),
+            "outcomes": [o.episodes, o.collisions, o.goals, o.timeouts],
+        });
+        coopmerge_algos::checkpoint::write_atomic(&dir.join("env.json"), doc.to_string().as_bytes())
+    }
+
+    /// Restore the state written by `save`.
+    pub fn load(
+        &mut self,
+        dir: &std::path::Path,
+    ) -> Result<(), coopmerge_algos::checkpoint::CheckpointError> {
+        #[derive(serde::Deserialize)]
+        struct Doc {
+            env: crate::vecenv::VecEnvState,
+            outcomes: [u64; 4],
+        }
+        let d: Doc = coopmerge_algos::checkpoint::read_json(&dir.join("env.json"))?;
+        self.env
+            .restore(d.env)
+            .map_err(|e| coopmerge_algos::checkpoint::CheckpointError::Mismatch(e.to_string()))?;
+        let [episodes, collisions, goals, timeouts] = d.outcomes;
+        *self.outcomes.lock().expect("outcome counts") = Outcomes {
+            episodes,
+            collisions,
+            goals,
+            timeouts,
+        };
+        Ok(())
+    }
+
     /// A shared handle on the running outcome counts.
     pub fn outcomes(&self) -> Arc<Mutex<Outcomes>> {
         self.outcomes.clone()
@@ -60,6 +98,9 @@ impl coopmerge_algos::env::VecEnv for MergeVecEnv {
         self.env.reset(seed, &mut self.batch)?;
         out.obs.copy_from_slice(&self.batch.obs);
         Ok(())
+    }
+    fn current_obs(&self, out: &mut EnvBatch) {
+        self.env.current_obs(&mut out.obs);
     }
     fn step(&mut self, actions: &[u8], out: &mut EnvBatch) -> Result<(), EnvError> {
         for (a, &x) in self.actions.iter_mut().zip(actions) {

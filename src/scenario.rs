@@ -19,7 +19,7 @@ use rand_distr::{Distribution, Normal};
 pub const DT: f64 = 0.5;
 
 /// The ego vehicle: lane, arc length along it (m), speed (m/s), current acceleration (m/s²).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Ego {
     pub lane: Lane,
     pub s: f64,
@@ -68,7 +68,8 @@ impl StepOutcome {
 /// It also caches the cars' order along the road (`order`), which makes the leader and
 /// neighbour searches O(n). The cache never decides a result: every use re-sorts it first (in
 /// linear time when it is current), so writing the public fields directly stays correct.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+#[serde(into = "ScenarioData", try_from = "ScenarioData")]
 pub struct Scenario {
     pub ego: Ego,
     /// number of cars (read with `n_cars()`; cars are added with `push_car`)
@@ -88,6 +89,62 @@ pub struct Scenario {
     pub t: u32,
     /// car indices sorted by (s, index): a cache, see above
     order: [u8; MAX_CARS],
+}
+
+/// The serialised form of a `Scenario`: cars as lists, without the derived position order.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ScenarioData {
+    ego: Ego,
+    car_s: Vec<f64>,
+    car_v: Vec<f64>,
+    car_a: Vec<f64>,
+    cooperation: Vec<f64>,
+    desired_speed: Vec<f64>,
+    t: u32,
+}
+
+impl From<Scenario> for ScenarioData {
+    fn from(sc: Scenario) -> Self {
+        let n = sc.n_cars;
+        ScenarioData {
+            ego: sc.ego,
+            car_s: sc.car_s[..n].to_vec(),
+            car_v: sc.car_v[..n].to_vec(),
+            car_a: sc.car_a[..n].to_vec(),
+            cooperation: sc.cooperation[..n].to_vec(),
+            desired_speed: sc.desired_speed[..n].to_vec(),
+            t: sc.t,
+        }
+    }
+}
+
+impl TryFrom<ScenarioData> for Scenario {
+    type Error = String;
+    fn try_from(d: ScenarioData) -> Result<Self, String> {
+        let n = d.car_s.len();
+        if n > MAX_CARS
+            || [
+                d.car_v.len(),
+                d.car_a.len(),
+                d.cooperation.len(),
+                d.desired_speed.len(),
+            ]
+            .iter()
+            .any(|&l| l != n)
+        {
+            return Err(format!(
+                "a scenario holds at most {MAX_CARS} cars with one value of each column per car"
+            ));
+        }
+        let mut sc = Scenario::empty();
+        sc.ego = d.ego;
+        for k in 0..n {
+            sc.push_car(d.car_s[k], d.car_v[k], d.cooperation[k], d.desired_speed[k]);
+            sc.car_a[k] = d.car_a[k];
+        }
+        sc.t = d.t;
+        Ok(sc)
+    }
 }
 
 impl PartialEq for Scenario {

@@ -241,7 +241,7 @@ impl<'a> OutView<'a> {
 }
 
 /// Per-env bookkeeping beside the engine state.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Book {
     rng: Rng,
     /// undiscounted return so far, f64 so long episodes do not drift
@@ -336,6 +336,14 @@ fn run_units<U: Send, G: Fn(&mut U, OutView<'_>) + Sync>(
             || run_units(b, per, vb, grain, g),
         );
     }
+}
+
+/// A serialisable snapshot of a `VecEnv` (see `VecEnv::snapshot`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct VecEnvState {
+    scenarios: Vec<Scenario>,
+    books: Vec<Book>,
+    env_steps: u64,
 }
 
 /// A batch of `n_envs` independent merge scenarios.
@@ -651,6 +659,57 @@ impl VecEnv {
         match &self.state {
             State::Scalar(slots) => slots[i].book.belief.as_ref(),
             State::Batch(chunks) => chunks[i / LANES].books[i % LANES].belief.as_ref(),
+        }
+    }
+
+    /// Everything needed to continue these envs exactly: every scenario, RNG stream, episode
+    /// return and belief (for checkpoints).
+    pub fn snapshot(&self) -> VecEnvState {
+        let books: Vec<Book> = match &self.state {
+            State::Scalar(slots) => slots.iter().map(|s| s.book.clone()).collect(),
+            State::Batch(chunks) => chunks
+                .iter()
+                .flat_map(|c| c.books.iter().cloned())
+                .take(self.n_envs)
+                .collect(),
+        };
+        VecEnvState {
+            scenarios: (0..self.n_envs).map(|i| self.scenario(i)).collect(),
+            books,
+            env_steps: self.env_steps,
+        }
+    }
+
+    /// Restore a snapshot of envs of the same count.
+    pub fn restore(&mut self, s: VecEnvState) -> Result<(), EnvError> {
+        if s.scenarios.len() != self.n_envs || s.books.len() != self.n_envs {
+            return Err(EnvError::ShapeMismatch {
+                expected: self.n_envs,
+                got: s.scenarios.len(),
+            });
+        }
+        for (i, (sc, book)) in s.scenarios.iter().zip(s.books).enumerate() {
+            self.set_scenario(i, sc);
+            match &mut self.state {
+                State::Scalar(slots) => slots[i].book = book,
+                State::Batch(chunks) => chunks[i / LANES].books[i % LANES] = book,
+            }
+        }
+        self.env_steps = s.env_steps;
+        Ok(())
+    }
+
+    /// The current observation of every env (belief encoded), without stepping.
+    pub fn current_obs(&self, obs: &mut [f32]) {
+        for i in 0..self.n_envs {
+            let sc = self.scenario(i);
+            let row = &mut obs[i * OBS_DIM..(i + 1) * OBS_DIM];
+            match &self.state {
+                State::Scalar(slots) => slots[i].book.observe(&sc, &self.cfg, row),
+                State::Batch(chunks) => {
+                    chunks[i / LANES].books[i % LANES].observe(&sc, &self.cfg, row)
+                }
+            }
         }
     }
 

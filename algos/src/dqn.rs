@@ -3,14 +3,19 @@
 //! every `train_freq` env steps, a hard target copy every `target_update` env steps, and the
 //! loss. Defaults are the reference's settings (spec 9.1); `double_q` turns Double DQN on.
 
+use crate::checkpoint::{
+    read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
+    FORMAT_VERSION,
+};
 use crate::env::EnvBatch;
 use crate::learner::Learner;
 use crate::qnet::{huber, Adam, QNet, QNetConfig, Workspace};
 use crate::replay::{
-    Batch, PrioritizedConfig, PrioritizedReplay, Replay, Transition, UniformReplay,
+    Batch, PrioritizedConfig, PrioritizedReplay, Replay, ReplayState, Transition, UniformReplay,
 };
 use rand::{RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
+use std::path::Path;
 
 /// How the importance weight enters the loss.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -203,6 +208,125 @@ impl Dqn {
         self.adam.step(&mut self.online.params, &self.grad);
         self.replay.update_priorities(&self.batch.index, &self.td);
         loss
+    }
+}
+
+/// The non-tensor part of a DQN checkpoint (`dqn.json`).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct DqnState {
+    version: u32,
+    sizes: Vec<usize>,
+    double_q: bool,
+    env_steps: u64,
+    trained_until: u64,
+    targeted_until: u64,
+    adam_t: u64,
+    rng: Xoshiro256PlusPlus,
+    replay: Option<ReplayMeta>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ReplayMeta {
+    capacity: usize,
+    len: usize,
+    next: usize,
+    action: Vec<u8>,
+    terminated: Vec<bool>,
+    priorities: Vec<f64>,
+    max_priority: f64,
+    samples: u64,
+}
+
+impl Dqn {
+    /// Write a checkpoint into `dir` (`dqn.safetensors` + `dqn.json`): both networks, Adam's
+    /// moments and step, the counters, the RNG, and with `with_replay` the whole replay buffer,
+    /// so that loading it continues the run exactly.
+    pub fn save(&self, dir: &Path, with_replay: bool) -> Result<(), CheckpointError> {
+        std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Io {
+            path: dir.display().to_string(),
+            source,
+        })?;
+        let n = self.online.params.len();
+        let mut tensors = Tensors::new();
+        tensors.insert("online".into(), (vec![n], self.online.params.clone()));
+        tensors.insert("target".into(), (vec![n], self.target.params.clone()));
+        tensors.insert("adam_m".into(), (vec![n], self.adam.m.clone()));
+        tensors.insert("adam_v".into(), (vec![n], self.adam.v.clone()));
+        let replay = with_replay.then(|| {
+            let s = self.replay.export();
+            tensors.insert("replay_obs".into(), (vec![s.len, s.dim], s.obs));
+            tensors.insert("replay_next_obs".into(), (vec![s.len, s.dim], s.next_obs));
+            tensors.insert("replay_reward".into(), (vec![s.len], s.reward));
+            ReplayMeta {
+                capacity: s.capacity,
+                len: s.len,
+                next: s.next,
+                action: s.action,
+                terminated: s.terminated,
+                priorities: s.priorities,
+                max_priority: s.max_priority,
+                samples: s.samples,
+            }
+        });
+        let state = DqnState {
+            version: FORMAT_VERSION,
+            sizes: self.online.sizes.clone(),
+            double_q: self.cfg.double_q,
+            env_steps: self.env_steps,
+            trained_until: self.trained_until,
+            targeted_until: self.targeted_until,
+            adam_t: self.adam.t,
+            rng: self.rng.clone(),
+            replay,
+        };
+        write_atomic(&dir.join("dqn.safetensors"), &to_safetensors(&tensors))?;
+        write_atomic(
+            &dir.join("dqn.json"),
+            serde_json::to_string(&state)
+                .expect("serialisable")
+                .as_bytes(),
+        )
+    }
+
+    /// Restore a checkpoint written by `save` into a learner built with the same settings.
+    pub fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        let state: DqnState = read_json(&dir.join("dqn.json"))?;
+        if state.sizes != self.online.sizes {
+            return Err(CheckpointError::Mismatch(format!(
+                "network {:?}, this run has {:?}",
+                state.sizes, self.online.sizes
+            )));
+        }
+        let mut t = read_safetensors(&dir.join("dqn.safetensors"))?;
+        let n = self.online.params.len();
+        self.online.params = take(&mut t, "online", &[n])?;
+        self.target.params = take(&mut t, "target", &[n])?;
+        self.adam.m = take(&mut t, "adam_m", &[n])?;
+        self.adam.v = take(&mut t, "adam_v", &[n])?;
+        self.adam.t = state.adam_t;
+        if let Some(m) = state.replay {
+            let d = self.obs_dim;
+            let s = ReplayState {
+                dim: d,
+                capacity: m.capacity,
+                len: m.len,
+                next: m.next,
+                obs: take(&mut t, "replay_obs", &[m.len, d])?,
+                next_obs: take(&mut t, "replay_next_obs", &[m.len, d])?,
+                action: m.action,
+                reward: take(&mut t, "replay_reward", &[m.len])?,
+                terminated: m.terminated,
+                priorities: m.priorities,
+                max_priority: m.max_priority,
+                samples: m.samples,
+            };
+            self.replay.import(s).map_err(CheckpointError::Mismatch)?;
+        }
+        self.env_steps = state.env_steps;
+        self.trained_until = state.trained_until;
+        self.targeted_until = state.targeted_until;
+        self.rng = state.rng;
+        Ok(())
     }
 }
 

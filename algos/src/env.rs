@@ -43,4 +43,7 @@ pub trait VecEnv {
     fn reset(&mut self, seed: u64, out: &mut EnvBatch) -> Result<(), EnvError>;
     /// One step of every env with `actions[i]` in `0..n_actions()`.
     fn step(&mut self, actions: &[u8], out: &mut EnvBatch) -> Result<(), EnvError>;
+    /// The current observation of every env into `out.obs`, without stepping (to continue a
+    /// restored run).
+    fn current_obs(&self, out: &mut EnvBatch);
 }

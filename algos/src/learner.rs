@@ -21,15 +21,85 @@ pub trait Learner {
     fn env_steps(&self) -> u64;
 }
 
-/// Progress of a training run, passed to the logger after every vector step.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// Progress of a training run.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainProgress {
     pub env_steps: u64,
     pub episodes: u64,
     /// last update's loss
     pub loss: Option<f32>,
-    /// undiscounted returns of the episodes that ended in this vector step
+    /// undiscounted returns of the episodes that ended in the last vector step
     pub finished_returns: Vec<f32>,
+}
+
+/// The training loop's own state between vector steps, so a caller can drive it, checkpoint
+/// between steps and continue later.
+pub struct Trainer {
+    out: EnvBatch,
+    obs: Vec<f32>,
+    actions: Vec<u8>,
+    pub progress: TrainProgress,
+}
+
+impl Trainer {
+    /// Reset the envs with `seed` and start fresh episodes.
+    pub fn start<L: Learner, E: VecEnv>(
+        learner: &mut L,
+        env: &mut E,
+        seed: u64,
+    ) -> Result<Self, EnvError> {
+        let (n, d) = (env.n_envs(), env.obs_dim());
+        let mut out = EnvBatch::new(n, d);
+        env.reset(seed, &mut out)?;
+        for i in 0..n {
+            learner.episode_start(i);
+        }
+        Ok(Trainer {
+            obs: out.obs.clone(),
+            out,
+            actions: vec![0; n],
+            progress: TrainProgress::default(),
+        })
+    }
+
+    /// Continue from the envs' current state (after restoring a checkpoint of both).
+    pub fn resume<E: VecEnv>(env: &E, progress: TrainProgress) -> Self {
+        let (n, d) = (env.n_envs(), env.obs_dim());
+        let mut out = EnvBatch::new(n, d);
+        env.current_obs(&mut out);
+        Trainer {
+            obs: out.obs.clone(),
+            out,
+            actions: vec![0; n],
+            progress,
+        }
+    }
+
+    /// One vector step: act, step, store, learn.
+    pub fn step<L: Learner, E: VecEnv>(
+        &mut self,
+        learner: &mut L,
+        env: &mut E,
+    ) -> Result<&TrainProgress, EnvError> {
+        let n = self.actions.len();
+        learner.act(&self.obs, n, true, &mut self.actions);
+        env.step(&self.actions, &mut self.out)?;
+        learner.observe(&self.obs, &self.actions, &self.out);
+        self.progress.loss = learner.update().or(self.progress.loss);
+        self.progress.finished_returns.clear();
+        for i in 0..n {
+            if self.out.has_final_obs[i] {
+                self.progress.episodes += 1;
+                self.progress
+                    .finished_returns
+                    .push(self.out.episode_return[i]);
+                learner.episode_start(i);
+            }
+        }
+        self.progress.env_steps = learner.env_steps();
+        self.obs.copy_from_slice(&self.out.obs);
+        Ok(&self.progress)
+    }
 }
 
 /// Train `learner` on `env` until it has observed `steps` env steps.
@@ -40,31 +110,9 @@ pub fn train<L: Learner, E: VecEnv>(
     seed: u64,
     mut log: impl FnMut(&TrainProgress),
 ) -> Result<(), EnvError> {
-    let (n, d) = (env.n_envs(), env.obs_dim());
-    let mut out = EnvBatch::new(n, d);
-    env.reset(seed, &mut out)?;
-    let mut obs = out.obs.clone();
-    let mut actions = vec![0u8; n];
-    let mut progress = TrainProgress::default();
-    for i in 0..n {
-        learner.episode_start(i);
-    }
+    let mut trainer = Trainer::start(learner, env, seed)?;
     while learner.env_steps() < steps {
-        learner.act(&obs, n, true, &mut actions);
-        env.step(&actions, &mut out)?;
-        learner.observe(&obs, &actions, &out);
-        progress.loss = learner.update().or(progress.loss);
-        progress.finished_returns.clear();
-        for i in 0..n {
-            if out.has_final_obs[i] {
-                progress.episodes += 1;
-                progress.finished_returns.push(out.episode_return[i]);
-                learner.episode_start(i);
-            }
-        }
-        progress.env_steps = learner.env_steps();
-        log(&progress);
-        obs.copy_from_slice(&out.obs);
+        log(trainer.step(learner, env)?);
     }
     Ok(())
 }

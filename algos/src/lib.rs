@@ -8,6 +8,7 @@
 // Index loops over parallel SoA columns read better than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
+pub mod checkpoint;
 pub mod dqn;
 pub mod env;
 pub mod learner;

@@ -42,6 +42,75 @@ pub trait Replay {
     fn sample(&mut self, n: usize, rng: &mut Xoshiro256PlusPlus, out: &mut Batch);
     /// New priorities from the TD errors of a sampled batch (no-op for uniform replay).
     fn update_priorities(&mut self, index: &[usize], td_error: &[f32]);
+    /// Everything the buffer holds, for checkpoints.
+    fn export(&self) -> ReplayState;
+    /// Restore an exported state; the capacity and observation size must match.
+    fn import(&mut self, s: ReplayState) -> Result<(), String>;
+}
+
+/// A buffer's full contents (priorities empty for uniform replay).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReplayState {
+    pub dim: usize,
+    pub capacity: usize,
+    pub len: usize,
+    pub next: usize,
+    pub obs: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub action: Vec<u8>,
+    pub reward: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub priorities: Vec<f64>,
+    pub max_priority: f64,
+    pub samples: u64,
+}
+
+impl Storage {
+    fn export(&self) -> ReplayState {
+        let (n, d) = (self.len, self.dim);
+        ReplayState {
+            dim: d,
+            capacity: self.capacity,
+            len: n,
+            next: self.next,
+            obs: self.obs[..n * d].to_vec(),
+            next_obs: self.next_obs[..n * d].to_vec(),
+            action: self.action[..n].to_vec(),
+            reward: self.reward[..n].to_vec(),
+            terminated: self.terminated[..n].to_vec(),
+            ..ReplayState::default()
+        }
+    }
+
+    fn import(&mut self, s: &ReplayState) -> Result<(), String> {
+        let (n, d) = (s.len, s.dim);
+        if d != self.dim
+            || s.capacity != self.capacity
+            || n > self.capacity
+            || s.next >= self.capacity.max(1)
+        {
+            return Err(format!(
+                "replay of capacity {} and observation size {} does not fit one of {} and {}",
+                s.capacity, d, self.capacity, self.dim
+            ));
+        }
+        if s.obs.len() != n * d
+            || s.next_obs.len() != n * d
+            || s.action.len() != n
+            || s.reward.len() != n
+            || s.terminated.len() != n
+        {
+            return Err("replay columns have inconsistent lengths".into());
+        }
+        self.obs[..n * d].copy_from_slice(&s.obs);
+        self.next_obs[..n * d].copy_from_slice(&s.next_obs);
+        self.action[..n].copy_from_slice(&s.action);
+        self.reward[..n].copy_from_slice(&s.reward);
+        self.terminated[..n].copy_from_slice(&s.terminated);
+        self.len = n;
+        self.next = s.next;
+        Ok(())
+    }
 }
 
 /// Ring storage shared by both buffers.
@@ -143,6 +212,12 @@ impl Replay for UniformReplay {
         out.weight.resize(n, 1.0);
     }
     fn update_priorities(&mut self, _index: &[usize], _td_error: &[f32]) {}
+    fn export(&self) -> ReplayState {
+        self.store.export()
+    }
+    fn import(&mut self, s: ReplayState) -> Result<(), String> {
+        self.store.import(&s)
+    }
 }
 
 /// A binary sum tree over `capacity` leaves (padded to a power of two).
@@ -339,6 +414,27 @@ impl Replay for PrioritizedReplay {
             self.max_priority = self.max_priority.max(p);
             self.tree.set(i, p);
         }
+    }
+    fn export(&self) -> ReplayState {
+        ReplayState {
+            priorities: (0..self.store.len).map(|i| self.tree.get(i)).collect(),
+            max_priority: self.max_priority,
+            samples: self.samples,
+            ..self.store.export()
+        }
+    }
+    fn import(&mut self, s: ReplayState) -> Result<(), String> {
+        if s.priorities.len() != s.len {
+            return Err("prioritized replay state without one priority per transition".into());
+        }
+        self.store.import(&s)?;
+        self.tree = SumTree::new(self.store.capacity);
+        for (i, &p) in s.priorities.iter().enumerate() {
+            self.tree.set(i, p);
+        }
+        self.max_priority = s.max_priority;
+        self.samples = s.samples;
+        Ok(())
     }
 }
 

@@ -53,6 +53,12 @@ impl VecEnv for Chain {
         }
         Ok(())
     }
+    fn current_obs(&self, out: &mut EnvBatch) {
+        let d = self.length;
+        for i in 0..self.n_envs() {
+            self.write_obs(i, &mut out.obs[i * d..(i + 1) * d]);
+        }
+    }
     fn step(&mut self, actions: &[u8], out: &mut EnvBatch) -> Result<(), EnvError> {
         let d = self.length;
         for i in 0..self.n_envs() {
