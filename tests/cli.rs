@@ -356,11 +356,11 @@ fn train_smoke_run_writes_a_loadable_policy() {
     );
     for f in [
         "command.txt",
-        "scenario.toml",
-        "train.json",
+        "config.toml",
         "metrics.csv",
         "policy.safetensors",
         "eval.json",
+        "checkpoints/LATEST",
     ] {
         assert!(run.join(f).exists(), "{f} missing");
     }
@@ -385,4 +385,87 @@ fn train_smoke_run_writes_a_loadable_policy() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+#[test]
+fn train_resume_from_a_checkpoint_reproduces_the_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let args = [
+        "train",
+        "--steps",
+        "6000",
+        "--envs",
+        "4",
+        "--eval-episodes",
+        "10",
+        "--set",
+        "train.checkpoint_every=2000",
+        "--set",
+        "dqn.train_start=500",
+        "--out",
+        run.to_str().unwrap(),
+    ];
+    let out = coopmerge(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let finished = std::fs::read(run.join("policy.safetensors")).unwrap();
+    // Pretend the run stopped after the checkpoint at 4000 env steps.
+    std::fs::write(run.join("checkpoints/LATEST"), "step-4000").unwrap();
+    std::fs::remove_file(run.join("policy.safetensors")).unwrap();
+    let out = coopmerge(&["train", "--resume", run.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"));
+    assert_eq!(
+        std::fs::read(run.join("policy.safetensors")).unwrap(),
+        finished,
+        "the resumed run ends with the same network"
+    );
+}
+
+#[test]
+fn train_config_errors_name_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = coopmerge(&[
+        "train",
+        "--steps",
+        "100",
+        "--set",
+        "train.stepz=5",
+        "--out",
+        dir.path().join("r").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("stepz"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = coopmerge(&[
+        "train",
+        "--set",
+        "dqn.gamma=high",
+        "--out",
+        dir.path().join("r2").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("gamma"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = coopmerge(&[
+        "train",
+        "--resume",
+        dir.path().join("nothing").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
 }

@@ -18,7 +18,8 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use std::path::Path;
 
 /// How the importance weight enters the loss.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum LossKind {
     /// mean Huber(w·δ): the reference's (the weight inside the Huber function)
     HuberOfWeighted,
@@ -27,7 +28,8 @@ pub enum LossKind {
 }
 
 /// DQN settings; `Default` is the reference's (spec 9.1, 9.3).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct DqnConfig {
     pub net: QNetConfig,
     /// total env steps of the run (for the ε schedule)
@@ -44,10 +46,13 @@ pub struct DqnConfig {
     pub eps_fraction: f64,
     pub eps_end: f64,
     pub double_q: bool,
-    /// prioritized replay options, or uniform replay when `None`
-    pub prioritized: Option<PrioritizedConfig>,
+    /// prioritized replay (the reference) or uniform replay
+    pub prioritized_replay: bool,
+    /// options of prioritized replay
+    pub per: PrioritizedConfig,
     pub loss: LossKind,
     /// clip the gradient to this global L2 norm (the reference does not clip)
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub max_grad_norm: Option<f32>,
 }
 
@@ -65,7 +70,8 @@ impl Default for DqnConfig {
             eps_fraction: 0.5,
             eps_end: 0.01,
             double_q: true,
-            prioritized: Some(PrioritizedConfig::default()),
+            prioritized_replay: true,
+            per: PrioritizedConfig::default(),
             loss: LossKind::HuberOfWeighted,
             max_grad_norm: None,
         }
@@ -110,9 +116,14 @@ impl Dqn {
         cfg.net.sizes[0] = obs_dim;
         *cfg.net.sizes.last_mut().unwrap() = n_actions;
         let online = QNet::new(&cfg.net.sizes, &mut rng);
-        let replay: Box<dyn Replay + Send> = match &cfg.prioritized {
-            Some(p) => Box::new(PrioritizedReplay::new(cfg.buffer_size, obs_dim, p.clone())),
-            None => Box::new(UniformReplay::new(cfg.buffer_size, obs_dim)),
+        let replay: Box<dyn Replay + Send> = if cfg.prioritized_replay {
+            Box::new(PrioritizedReplay::new(
+                cfg.buffer_size,
+                obs_dim,
+                cfg.per.clone(),
+            ))
+        } else {
+            Box::new(UniformReplay::new(cfg.buffer_size, obs_dim))
         };
         let n_params = online.params.len();
         Dqn {
@@ -432,7 +443,7 @@ mod tests {
             train_freq: 1,
             target_update: 200,
             double_q,
-            prioritized: prioritized.then(PrioritizedConfig::default),
+            prioritized_replay: prioritized,
             ..DqnConfig::default()
         };
         let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg, 7);

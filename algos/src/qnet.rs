@@ -7,7 +7,8 @@ use rand::RngExt;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// Layer sizes and the optimiser's constants.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct QNetConfig {
     /// layer widths, input first, output (number of actions) last
     pub sizes: Vec<usize>,

@@ -271,7 +271,8 @@ impl SumTree {
 }
 
 /// How a new transition's priority is set.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum NewPriority {
     /// (|r| + ε)^α, as the reference's buffer does
     Reward,
@@ -280,11 +281,13 @@ pub enum NewPriority {
 }
 
 /// Options of prioritized replay.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct PrioritizedConfig {
     pub alpha: f64,
     /// β at the start; annealed linearly to `beta_end` over `beta_steps` samples when set
     pub beta: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub beta_end: Option<f64>,
     pub beta_steps: u64,
     pub epsilon: f64,

@@ -13,7 +13,7 @@ use coopmerge_algos::mlp::Mlp;
 use serde::Serialize;
 
 /// What the policy observes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ObsMode {
     /// the 15 features with the cooperation slots 0 (RL)

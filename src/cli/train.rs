@@ -1,192 +1,468 @@
-//! `coopmerge train`: DQN / Double DQN on merge-v0 with the reference's hyperparameters (spec
-//! 9.1), then a greedy evaluation of the trained network. Writes a run directory:
-//! `command.txt`, `scenario.toml`, `train.json`, `metrics.csv`, `policy.safetensors`, `eval.json`
-//! (each written atomically).
+//! `coopmerge train`: DQN / Double DQN on merge-v0 (spec 9). One `RunConfig` is the source of
+//! truth for the TOML file (`--config`), the flags and `--set a.b=c`; the resolved config goes to
+//! `DIR/config.toml`. The run directory also gets `command.txt`, `metrics.csv`, checkpoints
+//! (`checkpoints/step-N/`, the newest named in `checkpoints/LATEST`), `policy.safetensors` and
+//! `eval.json`, all written atomically; `--resume DIR` continues an interrupted run exactly.
 
 use super::eval::ObsMode;
 use super::progress::Progress;
-use super::ScenarioArgs;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use coopmerge::eval::{evaluate_baseline, summarise, Policy};
+use coopmerge::config::ScenarioConfig;
+use coopmerge::eval::{evaluate_baseline, summarise, EvalSummary, Policy};
 use coopmerge::learn::MergeVecEnv;
 use coopmerge::par::Par;
+use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
 use coopmerge_algos::env::VecEnv as _;
-use coopmerge_algos::learner::train;
+use coopmerge_algos::learner::{Learner, TrainProgress, Trainer};
 use coopmerge_algos::mlp::Mlp;
-use std::io::Write;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
-    /// DQN (target network picks the bootstrap action)
+    /// DQN (the target network picks the bootstrap action)
     Dqn,
     /// Double DQN (the reference's setting)
     Ddqn,
 }
 
+/// Settings of the run itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSettings {
+    pub algo: Algo,
+    pub obs: ObsMode,
+    /// env steps (transitions) to train for
+    pub steps: u64,
+    /// parallel environments
+    pub envs: usize,
+    pub seed: u64,
+    /// env worker threads (results do not depend on it)
+    pub threads: usize,
+    /// env steps between checkpoints (0: only at the end)
+    pub checkpoint_every: u64,
+    /// keep the replay buffer in checkpoints (needed for an exact resume)
+    pub checkpoint_replay: bool,
+    /// env steps between greedy evaluations that keep the best weights (0: off)
+    pub eval_every: u64,
+    /// episodes of each of those evaluations
+    pub eval_episodes: usize,
+    /// episodes of the final evaluation
+    pub final_eval_episodes: usize,
+}
+
+impl Default for TrainSettings {
+    fn default() -> Self {
+        TrainSettings {
+            algo: Algo::Ddqn,
+            obs: ObsMode::Plain,
+            steps: 3_000_000,
+            envs: 8,
+            seed: 0,
+            threads: 1,
+            checkpoint_every: 500_000,
+            checkpoint_replay: true,
+            eval_every: 0,
+            eval_episodes: 200,
+            final_eval_episodes: 1000,
+        }
+    }
+}
+
+/// Everything a run depends on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub train: TrainSettings,
+    pub dqn: DqnConfig,
+    pub scenario: ScenarioConfig,
+}
+
 #[derive(Args)]
 pub struct TrainArgs {
-    #[arg(long, value_enum, default_value_t = Algo::Ddqn)]
-    algo: Algo,
+    #[arg(long, value_enum)]
+    algo: Option<Algo>,
     /// what the agent observes
-    #[arg(long, value_enum, default_value_t = ObsMode::Plain)]
-    obs: ObsMode,
-    #[command(flatten)]
-    scenario: ScenarioArgs,
-    /// env steps (transitions) to train for; the reference's run is 3e6
-    #[arg(long, default_value_t = 3_000_000)]
-    steps: u64,
-    /// parallel environments (each vector step is this many env steps)
-    #[arg(long, default_value_t = 8)]
-    envs: usize,
-    /// learning rate (Adam)
-    #[arg(long, default_value_t = 1e-4)]
-    lr: f32,
-    /// uniform replay instead of the reference's prioritized replay
+    #[arg(long, value_enum)]
+    obs: Option<ObsMode>,
+    /// main-lane traffic preset
+    #[arg(long, value_enum)]
+    traffic: Option<coopmerge::config::Traffic>,
+    /// belief filter and encoding (with --obs belief)
+    #[arg(long, value_enum)]
+    belief: Option<coopmerge::belief::BeliefMode>,
     #[arg(long)]
-    uniform_replay: bool,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// env worker threads (results do not depend on it)
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
-    /// greedy evaluation episodes after training (seeded apart from training)
-    #[arg(long, default_value_t = 1000)]
-    eval_episodes: usize,
+    seed: Option<u64>,
+    /// env steps to train for (train.steps; the reference's run is 3e6)
+    #[arg(long)]
+    steps: Option<u64>,
+    /// parallel environments (train.envs)
+    #[arg(long)]
+    envs: Option<usize>,
+    /// env worker threads (train.threads)
+    #[arg(long)]
+    threads: Option<usize>,
+    /// episodes of the final greedy evaluation (train.final_eval_episodes)
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// run config (TOML with [train], [dqn] and [scenario] tables; unknown keys rejected)
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// override a config value by its dotted key, e.g. --set train.steps=200000 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// run directory (default runs/merge-v0__ALGO__OBS__seedK__UNIXTIME)
     #[arg(long)]
     out: Option<PathBuf>,
+    /// continue the interrupted run in DIR from its latest checkpoint
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "out", "algo", "obs", "traffic", "belief", "seed", "steps", "envs"])]
+    resume: Option<PathBuf>,
 }
 
-/// Write `bytes` to `path` through a temporary file and a rename, so a reader never sees half.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    {
-        let mut f =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
+/// Set `key` (dotted) in a TOML tree to `raw`, read as a TOML value (or a string).
+fn set_key(root: &mut toml::Value, key: &str, raw: &str) -> Result<()> {
+    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").expect("parsed"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    };
+    let mut node = root;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let table = node
+            .as_table_mut()
+            .with_context(|| format!("--set {key}: `{}` is not a table", parts[..i].join(".")))?;
+        if i + 1 == parts.len() {
+            table.insert(part.to_string(), value);
+            return Ok(());
+        }
+        node = table
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(Default::default()));
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    bail!("--set needs KEY=VALUE")
+}
+
+impl RunConfig {
+    fn resolve(a: &TrainArgs) -> Result<Self> {
+        let mut tree = toml::Value::try_from(RunConfig::default()).expect("defaults serialise");
+        if let Some(p) = &a.config {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let file: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+            merge(&mut tree, toml::Value::Table(file));
+        }
+        let flags = [
+            a.algo
+                .map(|x| ("train.algo", toml::Value::try_from(x).unwrap())),
+            a.obs
+                .map(|x| ("train.obs", toml::Value::try_from(x).unwrap())),
+            a.seed
+                .map(|x| ("train.seed", toml::Value::Integer(x as i64))),
+            a.steps
+                .map(|x| ("train.steps", toml::Value::Integer(x as i64))),
+            a.envs
+                .map(|x| ("train.envs", toml::Value::Integer(x as i64))),
+            a.threads
+                .map(|x| ("train.threads", toml::Value::Integer(x as i64))),
+            a.eval_episodes
+                .map(|x| ("train.final_eval_episodes", toml::Value::Integer(x as i64))),
+        ];
+        for (k, v) in flags.into_iter().flatten() {
+            set_key(&mut tree, k, &v.to_string())?;
+        }
+        for kv in &a.set {
+            let (k, v) = kv
+                .split_once('=')
+                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
+            set_key(&mut tree, k.trim(), v.trim())?;
+        }
+        let mut cfg: RunConfig = tree.try_into().context("invalid run config")?;
+        if let Some(t) = a.traffic {
+            cfg.scenario.set_traffic(t);
+        }
+        if let Some(b) = a.belief {
+            cfg.scenario.belief = Some(b.config());
+        }
+        cfg.finish()?;
+        Ok(cfg)
+    }
+
+    /// Apply the observation mode and check every value.
+    fn finish(&mut self) -> Result<()> {
+        match self.train.obs {
+            ObsMode::Plain => {}
+            ObsMode::Fo => self.scenario.observe_cooperation = true,
+            ObsMode::Belief => {
+                self.scenario.belief.get_or_insert_with(Default::default);
+            }
+        }
+        self.dqn.double_q = self.train.algo == Algo::Ddqn;
+        self.dqn.max_steps = self.train.steps;
+        self.scenario.validate()?;
+        let t = &self.train;
+        anyhow::ensure!(t.steps > 0, "train.steps must be at least 1");
+        anyhow::ensure!(
+            t.envs > 0 && t.threads > 0,
+            "train.envs and train.threads must be at least 1"
+        );
+        anyhow::ensure!(
+            self.dqn.batch_size > 0 && self.dqn.train_freq > 0 && self.dqn.target_update > 0,
+            "dqn.batch_size, dqn.train_freq and dqn.target_update must be at least 1"
+        );
+        anyhow::ensure!(
+            self.dqn.buffer_size >= self.dqn.batch_size,
+            "dqn.buffer_size must hold at least one batch"
+        );
+        Ok(())
+    }
+}
+
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+/// The loop's own state in a checkpoint.
+#[derive(Serialize, Deserialize)]
+struct LoopState {
+    version: u32,
+    progress: TrainProgress,
+    best_return: Option<f64>,
+    best_params: Option<Vec<f32>>,
+    metrics: String,
+}
+
+const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,train/collision_rate,train/timeout_rate,eval/collision_rate,eval/timeout_rate,eval/success_rate,eval/avg_steps,time/env_sps,wall_s\n";
+
+fn save_checkpoint(
+    dir: &Path,
+    dqn: &Dqn,
+    env: &MergeVecEnv,
+    state: &LoopState,
+    with_replay: bool,
+) -> Result<()> {
+    let name = format!("step-{}", dqn.env_steps());
+    let ck = dir.join("checkpoints").join(&name);
+    dqn.save(&ck, with_replay)?;
+    env.save(&ck)?;
+    write_atomic(
+        &ck.join("loop.json"),
+        serde_json::to_string(state)?.as_bytes(),
+    )?;
+    write_atomic(&dir.join("checkpoints").join("LATEST"), name.as_bytes())?;
+    // Keep the newest two checkpoints.
+    let mut old: Vec<(u64, PathBuf)> = std::fs::read_dir(dir.join("checkpoints"))?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix("step-")?
+                .parse()
+                .ok()
+                .map(|n: u64| (n, e.path()))
+        })
+        .collect();
+    old.sort();
+    for (_, p) in old.iter().rev().skip(2) {
+        std::fs::remove_dir_all(p).ok();
+    }
     Ok(())
 }
 
+fn evaluate(cfg: &RunConfig, dqn: &Dqn, episodes: usize, seed: u64) -> Result<EvalSummary> {
+    let net = Arc::new(Mlp::from_safetensors(&dqn.online.to_safetensors())?);
+    Ok(summarise(&evaluate_baseline(
+        &cfg.scenario,
+        Policy::Network(net),
+        episodes,
+        seed,
+        Par::threads(cfg.train.threads),
+        &|_| {},
+    )))
+}
+
 pub fn run(a: TrainArgs) -> Result<()> {
-    anyhow::ensure!(
-        a.envs > 0 && a.steps > 0 && a.threads > 0,
-        "--envs, --steps and --threads must be at least 1"
-    );
-    let mut cfg = a.scenario.resolve()?;
-    match a.obs {
-        ObsMode::Plain => {}
-        ObsMode::Fo => cfg.observe_cooperation = true,
-        ObsMode::Belief => {
-            cfg.belief.get_or_insert_with(Default::default);
+    let (cfg, dir, resume) = match &a.resume {
+        Some(dir) => {
+            let text = std::fs::read_to_string(dir.join("config.toml"))
+                .with_context(|| format!("--resume {}: no config.toml", dir.display()))?;
+            let mut cfg: RunConfig =
+                toml::from_str(&text).with_context(|| format!("{}/config.toml", dir.display()))?;
+            cfg.finish()?;
+            (cfg, dir.clone(), true)
         }
-    }
-    let algo = format!("{:?}", a.algo).to_lowercase();
-    let obs = format!("{:?}", a.obs).to_lowercase();
-    let dir = a.out.clone().unwrap_or_else(|| {
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from(format!(
-            "runs/{}__{algo}__{obs}__seed{}__{now}",
-            coopmerge::config::SCENARIO_ID,
-            a.seed
-        ))
-    });
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    write_atomic(
-        &dir.join("command.txt"),
-        std::env::args().collect::<Vec<_>>().join(" ").as_bytes(),
-    )?;
-    write_atomic(&dir.join("scenario.toml"), cfg.to_toml().as_bytes())?;
-
-    let dqn_cfg = DqnConfig {
-        max_steps: a.steps,
-        double_q: a.algo == Algo::Ddqn,
-        prioritized: if a.uniform_replay {
-            None
-        } else {
-            DqnConfig::default().prioritized
-        },
-        net: coopmerge_algos::qnet::QNetConfig {
-            learning_rate: a.lr,
-            ..Default::default()
-        },
-        ..DqnConfig::default()
+        None => {
+            let cfg = RunConfig::resolve(&a)?;
+            let t = &cfg.train;
+            let dir = a.out.clone().unwrap_or_else(|| {
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs())
+                    .unwrap_or(0);
+                let algo = serde_json::to_value(t.algo)
+                    .unwrap()
+                    .as_str()
+                    .unwrap()
+                    .to_string();
+                let obs = serde_json::to_value(t.obs)
+                    .unwrap()
+                    .as_str()
+                    .unwrap()
+                    .to_string();
+                PathBuf::from(format!(
+                    "runs/{}__{algo}__{obs}__seed{}__{now}",
+                    coopmerge::config::SCENARIO_ID,
+                    t.seed
+                ))
+            });
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            write_atomic(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+            (cfg, dir, false)
+        }
     };
-    write_atomic(&dir.join("train.json"), format!("{dqn_cfg:#?}").as_bytes())?;
-    let mut env = MergeVecEnv::new(cfg.clone(), a.envs, Par::threads(a.threads))?;
+    let cmd = std::env::args().collect::<Vec<_>>().join(" ");
+    write_atomic(
+        &dir.join(if resume {
+            "command-resume.txt"
+        } else {
+            "command.txt"
+        }),
+        cmd.as_bytes(),
+    )?;
+    let t = cfg.train.clone();
+    let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
+    let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg.dqn.clone(), t.seed);
     let outcomes = env.outcomes();
-    let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), dqn_cfg, a.seed);
+    let mut state = LoopState {
+        version: coopmerge_algos::checkpoint::FORMAT_VERSION,
+        progress: TrainProgress::default(),
+        best_return: None,
+        best_params: None,
+        metrics: METRICS_HEADER.to_string(),
+    };
+    let mut trainer = if resume {
+        let latest = std::fs::read_to_string(dir.join("checkpoints/LATEST"))
+            .context("--resume: no checkpoint in the run directory")?;
+        let ck = dir.join("checkpoints").join(latest.trim());
+        dqn.load(&ck)?;
+        env.load(&ck)?;
+        state = coopmerge_algos::checkpoint::read_json(&ck.join("loop.json"))?;
+        eprintln!(
+            "resuming {} at {} env steps",
+            dir.display(),
+            dqn.env_steps()
+        );
+        Trainer::resume(&env, state.progress.clone())
+    } else {
+        Trainer::start(&mut dqn, &mut env, t.seed).map_err(|e| anyhow::anyhow!("{e}"))?
+    };
 
-    let mut csv = String::from("env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,train/collision_rate,train/timeout_rate,time/env_sps,wall_s\n");
-    let log_every = (a.steps / 200).max(1000);
-    let (mut next_log, mut window_returns, mut last) = (
-        log_every,
+    let log_every = (t.steps / 200).max(1000);
+    let mut next_log = (dqn.env_steps() / log_every + 1) * log_every;
+    let mut next_ckpt = if t.checkpoint_every > 0 {
+        (dqn.env_steps() / t.checkpoint_every + 1) * t.checkpoint_every
+    } else {
+        u64::MAX
+    };
+    let mut next_eval = if t.eval_every > 0 {
+        (dqn.env_steps() / t.eval_every + 1) * t.eval_every
+    } else {
+        u64::MAX
+    };
+    let (mut window, mut last) = (
         Vec::new(),
-        (0u64, coopmerge::learn::Outcomes::default(), 0.0f64),
+        (dqn.env_steps(), *outcomes.lock().unwrap(), 0.0f64),
     );
-    let progress = Progress::new("train", a.steps as usize, false);
+    let progress = Progress::new("train", t.steps as usize, false);
     let start = Instant::now();
-    let eps_of = |t: u64| coopmerge_algos::dqn::epsilon(t, a.steps, 0.5, 0.01);
-    train(&mut dqn, &mut env, a.steps, a.seed, |p| {
-        window_returns.extend_from_slice(&p.finished_returns);
-        if p.env_steps >= next_log || p.env_steps >= a.steps {
-            next_log += log_every;
-            let o = *outcomes.lock().expect("outcomes");
-            let eps_done = (o.episodes - last.1.episodes).max(1) as f64;
+    while dqn.env_steps() < t.steps {
+        let p = trainer
+            .step(&mut dqn, &mut env)
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .clone();
+        window.extend_from_slice(&p.finished_returns);
+        let mut eval_cols: Option<String> = None;
+        if p.env_steps >= next_eval {
+            next_eval += t.eval_every;
+            // Greedy evaluation on seeds apart from training; the best weights are kept.
+            let s = evaluate(&cfg, &dqn, t.eval_episodes, t.seed + 2_000_000)?;
+            eval_cols = Some(format!(
+                "{},{},{},{}",
+                s.collision_pct / 100.0,
+                s.timeout_pct / 100.0,
+                s.success_pct / 100.0,
+                s.avg_steps
+            ));
+            if state.best_return.is_none_or(|b| s.avg_return > b) {
+                state.best_return = Some(s.avg_return);
+                state.best_params = Some(dqn.online.params.clone());
+            }
+        }
+        if p.env_steps >= next_log || p.env_steps >= t.steps || eval_cols.is_some() {
+            let eval_cols = eval_cols.unwrap_or_else(|| ",,,".into());
+            next_log = next_log.max((p.env_steps / log_every + 1) * log_every);
+            let o = *outcomes.lock().unwrap();
+            let done = (o.episodes - last.1.episodes).max(1) as f64;
             let wall = start.elapsed().as_secs_f64();
-            let mean_ret = window_returns.iter().sum::<f32>() / window_returns.len().max(1) as f32;
-            csv += &format!(
-                "{},{},{mean_ret},{},{},{},{},{},{wall}\n",
+            state.metrics += &format!(
+                "{},{},{},{},{},{},{},{eval_cols},{},{wall}\n",
                 p.env_steps,
                 p.episodes,
-                eps_of(p.env_steps),
+                window.iter().sum::<f32>() / window.len().max(1) as f32,
+                dqn.epsilon(),
                 p.loss.map_or(String::new(), |l| l.to_string()),
-                (o.collisions - last.1.collisions) as f64 / eps_done,
-                (o.timeouts - last.1.timeouts) as f64 / eps_done,
+                (o.collisions - last.1.collisions) as f64 / done,
+                (o.timeouts - last.1.timeouts) as f64 / done,
                 (p.env_steps - last.0) as f64 / (wall - last.2).max(1e-9),
             );
-            window_returns.clear();
+            window.clear();
             last = (p.env_steps, o, wall);
             progress.set(p.env_steps as usize);
         }
-    })
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if p.env_steps >= next_ckpt {
+            next_ckpt += t.checkpoint_every;
+            state.progress = p.clone();
+            write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
+            save_checkpoint(&dir, &dqn, &env, &state, t.checkpoint_replay)?;
+        }
+    }
     progress.finish();
     let train_s = start.elapsed().as_secs_f64();
-    write_atomic(&dir.join("metrics.csv"), csv.as_bytes())?;
+    state.progress = trainer.progress.clone();
+    write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
+    save_checkpoint(&dir, &dqn, &env, &state, t.checkpoint_replay)?;
+    if let Some(best) = &state.best_params {
+        // The reference restores the best-evaluated weights at the end (spec 9.2).
+        dqn.online.params.clone_from(best);
+    }
     let policy_path = dir.join("policy.safetensors");
     write_atomic(&policy_path, &dqn.online.to_safetensors())?;
     eprintln!(
-        "trained {} env steps in {train_s:.1} s ({:.0} env steps/s); policy in {}",
-        a.steps,
-        a.steps as f64 / train_s,
+        "trained to {} env steps in {train_s:.1} s this session; policy in {}",
+        dqn.env_steps(),
         policy_path.display()
     );
-
-    // Greedy evaluation on seeds apart from training (seed + 1e6).
-    let net = std::sync::Arc::new(Mlp::load(&policy_path)?);
-    let eps = evaluate_baseline(
-        &cfg,
-        Policy::Network(net),
-        a.eval_episodes,
-        a.seed + 1_000_000,
-        Par::threads(a.threads),
-        &|_| {},
-    );
-    let s = summarise(&eps);
+    let s = evaluate(&cfg, &dqn, t.final_eval_episodes, t.seed + 1_000_000)?;
     let report = serde_json::json!({
-        "scenario": coopmerge::config::SCENARIO_ID, "algo": a.algo, "obs": a.obs, "env_steps": a.steps, "train_seconds": train_s,
-        "eval_seed": a.seed + 1_000_000, "eval": s,
+        "scenario": coopmerge::config::SCENARIO_ID, "algo": t.algo, "obs": t.obs, "env_steps": dqn.env_steps(),
+        "train_seconds_this_session": train_s, "eval_seed": t.seed + 1_000_000, "best_eval_return": state.best_return, "eval": s,
     });
     write_atomic(
         &dir.join("eval.json"),
