@@ -376,16 +376,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
 
     let log_every = (t.steps / 200).max(1000);
     let mut next_log = (dqn.env_steps() / log_every + 1) * log_every;
-    let mut next_ckpt = if t.checkpoint_every > 0 {
-        (dqn.env_steps() / t.checkpoint_every + 1) * t.checkpoint_every
-    } else {
-        u64::MAX
+    let next_multiple = |every: u64| {
+        dqn.env_steps()
+            .checked_div(every)
+            .map_or(u64::MAX, |k| (k + 1) * every)
     };
-    let mut next_eval = if t.eval_every > 0 {
-        (dqn.env_steps() / t.eval_every + 1) * t.eval_every
-    } else {
-        u64::MAX
-    };
+    let mut next_ckpt = next_multiple(t.checkpoint_every);
+    let mut next_eval = next_multiple(t.eval_every);
     let (mut window, mut last) = (
         Vec::new(),
         (dqn.env_steps(), *outcomes.lock().unwrap(), 0.0f64),
