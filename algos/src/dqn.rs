@@ -8,7 +8,7 @@ use crate::checkpoint::{
     FORMAT_VERSION,
 };
 use crate::env::EnvBatch;
-use crate::learner::Learner;
+use crate::learner::{Learner, LearnerMetrics};
 use crate::qnet::{huber, Adam, QNet, QNetConfig, Workspace};
 use crate::replay::{
     Batch, PrioritizedConfig, PrioritizedReplay, Replay, ReplayState, Transition, UniformReplay,
@@ -27,6 +27,14 @@ pub enum LossKind {
     WeightedHuber,
 }
 
+/// What the target-copy period counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TargetUnit {
+    Steps,
+    Episodes,
+}
+
 /// DQN settings; `Default` is the reference's (spec 9.1, 9.3).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -39,8 +47,10 @@ pub struct DqnConfig {
     pub train_start: u64,
     /// env steps per gradient step
     pub train_freq: u64,
-    /// env steps per hard target copy
+    /// env steps (or episodes, see `target_update_unit`) per hard target copy
     pub target_update: u64,
+    /// what `target_update` counts: env steps (the reference) or episodes (the paper's text)
+    pub target_update_unit: TargetUnit,
     pub batch_size: usize,
     pub gamma: f32,
     pub eps_fraction: f64,
@@ -65,6 +75,7 @@ impl Default for DqnConfig {
             train_start: 1000,
             train_freq: 4,
             target_update: 5000,
+            target_update_unit: TargetUnit::Steps,
             batch_size: 32,
             gamma: 0.95,
             eps_fraction: 0.5,
@@ -108,6 +119,14 @@ pub struct Dqn {
     grad: Vec<f32>,
     d_out: Vec<f32>,
     td: Vec<f32>,
+    updates: u64,
+    last_loss: Option<f32>,
+    last_q: Option<f32>,
+    /// episodes ended so far (for target updates counted in episodes)
+    episodes: u64,
+    targeted_episodes: u64,
+    /// hard target copies so far
+    pub target_copies: u64,
 }
 
 impl Dqn {
@@ -143,6 +162,12 @@ impl Dqn {
             grad: vec![0.0; n_params],
             d_out: Vec::new(),
             td: Vec::new(),
+            updates: 0,
+            last_loss: None,
+            last_q: None,
+            episodes: 0,
+            targeted_episodes: 0,
+            target_copies: 0,
             cfg,
         }
     }
@@ -184,6 +209,7 @@ impl Dqn {
         self.d_out.resize(b * na, 0.0);
         self.td.clear();
         let mut loss = 0.0;
+        let mut q_taken = 0.0;
         for i in 0..b {
             let bootstrap = if self.batch.terminated[i] {
                 0.0
@@ -193,6 +219,7 @@ impl Dqn {
             let y = self.batch.reward[i] + bootstrap;
             let a = self.batch.action[i] as usize;
             let delta = q[i * na + a] - y;
+            q_taken += q[i * na + a] / b as f32;
             let w = self.batch.weight[i];
             let (l, dl) = match self.cfg.loss {
                 LossKind::HuberOfWeighted => {
@@ -218,6 +245,9 @@ impl Dqn {
         }
         self.adam.step(&mut self.online.params, &self.grad);
         self.replay.update_priorities(&self.batch.index, &self.td);
+        self.updates += 1;
+        self.last_loss = Some(loss);
+        self.last_q = Some(q_taken);
         loss
     }
 }
@@ -233,6 +263,10 @@ struct DqnState {
     targeted_until: u64,
     adam_t: u64,
     rng: Xoshiro256PlusPlus,
+    updates: u64,
+    episodes: u64,
+    targeted_episodes: u64,
+    target_copies: u64,
     replay: Option<ReplayMeta>,
 }
 
@@ -288,6 +322,10 @@ impl Dqn {
             targeted_until: self.targeted_until,
             adam_t: self.adam.t,
             rng: self.rng.clone(),
+            updates: self.updates,
+            episodes: self.episodes,
+            targeted_episodes: self.targeted_episodes,
+            target_copies: self.target_copies,
             replay,
         };
         write_atomic(&dir.join("dqn.safetensors"), &to_safetensors(&tensors))?;
@@ -337,6 +375,10 @@ impl Dqn {
         self.trained_until = state.trained_until;
         self.targeted_until = state.targeted_until;
         self.rng = state.rng;
+        self.updates = state.updates;
+        self.episodes = state.episodes;
+        self.targeted_episodes = state.targeted_episodes;
+        self.target_copies = state.target_copies;
         Ok(())
     }
 }
@@ -388,6 +430,10 @@ impl Learner for Dqn {
             });
         }
         self.env_steps += actions.len() as u64;
+        self.episodes += out.has_final_obs[..actions.len()]
+            .iter()
+            .filter(|&&e| e)
+            .count() as u64;
     }
 
     fn update(&mut self) -> Option<f32> {
@@ -401,9 +447,21 @@ impl Learner for Dqn {
                 loss = Some(self.train_batch());
             }
         }
-        while self.targeted_until + self.cfg.target_update <= self.env_steps {
-            self.targeted_until += self.cfg.target_update;
-            self.target.params.copy_from_slice(&self.online.params);
+        match self.cfg.target_update_unit {
+            TargetUnit::Steps => {
+                while self.targeted_until + self.cfg.target_update <= self.env_steps {
+                    self.targeted_until += self.cfg.target_update;
+                    self.target.params.copy_from_slice(&self.online.params);
+                    self.target_copies += 1;
+                }
+            }
+            TargetUnit::Episodes => {
+                while self.targeted_episodes + self.cfg.target_update <= self.episodes {
+                    self.targeted_episodes += self.cfg.target_update;
+                    self.target.params.copy_from_slice(&self.online.params);
+                    self.target_copies += 1;
+                }
+            }
         }
         loss
     }
@@ -412,6 +470,23 @@ impl Learner for Dqn {
 
     fn env_steps(&self) -> u64 {
         self.env_steps
+    }
+
+    fn metrics(&self) -> LearnerMetrics {
+        LearnerMetrics {
+            exploration_rate: self.epsilon(),
+            updates: self.updates,
+            td_loss: self.last_loss,
+            q_values: self.last_q,
+        }
+    }
+
+    fn save(&self, dir: &Path, with_replay: bool) -> Result<(), CheckpointError> {
+        Dqn::save(self, dir, with_replay)
+    }
+
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        Dqn::load(self, dir)
     }
 }
 
@@ -474,6 +549,30 @@ mod tests {
                 "cell {cell}: double {double_q}, prioritized {prioritized}"
             );
         }
+    }
+
+    #[test]
+    fn target_copies_count_episodes_when_asked() {
+        let cfg = DqnConfig {
+            net: QNetConfig {
+                sizes: vec![3, 4, 2],
+                ..QNetConfig::default()
+            },
+            buffer_size: 100,
+            train_start: 1,
+            target_update: 3,
+            target_update_unit: TargetUnit::Episodes,
+            ..DqnConfig::default()
+        };
+        let mut dqn = Dqn::new(3, 2, cfg, 1);
+        let mut env = Chain::new(2, 3, 10);
+        crate::learner::train(&mut dqn, &mut env, 300, 0, |_| {}).unwrap();
+        assert!(dqn.episodes >= 30, "{}", dqn.episodes);
+        assert_eq!(
+            dqn.target_copies,
+            dqn.episodes / 3,
+            "one copy per 3 episodes"
+        );
     }
 
     #[test]

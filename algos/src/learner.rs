@@ -19,6 +19,29 @@ pub trait Learner {
     fn episode_start(&mut self, env: usize);
     /// Env steps observed so far.
     fn env_steps(&self) -> u64;
+    /// Current training statistics.
+    fn metrics(&self) -> LearnerMetrics;
+    /// Write everything needed to continue exactly into `dir` (`with_replay`: the replay too).
+    fn save(
+        &self,
+        dir: &std::path::Path,
+        with_replay: bool,
+    ) -> Result<(), crate::checkpoint::CheckpointError>;
+    /// Restore what `save` wrote, into a learner built with the same settings.
+    fn load(&mut self, dir: &std::path::Path) -> Result<(), crate::checkpoint::CheckpointError>;
+}
+
+/// Statistics a learner reports (CleanRL-style names in the metrics file).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LearnerMetrics {
+    /// rollout/exploration_rate
+    pub exploration_rate: f64,
+    /// gradient steps so far
+    pub updates: u64,
+    /// losses/td_loss of the last update
+    pub td_loss: Option<f32>,
+    /// losses/q_values: mean Q of the taken actions in the last update
+    pub q_values: Option<f32>,
 }
 
 /// Progress of a training run.

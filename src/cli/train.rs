@@ -249,7 +249,7 @@ struct LoopState {
     metrics: String,
 }
 
-const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,train/collision_rate,train/timeout_rate,eval/collision_rate,eval/timeout_rate,eval/success_rate,eval/avg_steps,time/env_sps,wall_s\n";
+const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,losses/q_values,train/collision_rate,train/timeout_rate,eval/collision_rate,eval/timeout_rate,eval/success_rate,eval/avg_steps,time/env_sps,wall_s\n";
 
 fn save_checkpoint(
     dir: &Path,
@@ -416,15 +416,17 @@ pub fn run(a: TrainArgs) -> Result<()> {
             let eval_cols = eval_cols.unwrap_or_else(|| ",,,".into());
             next_log = next_log.max((p.env_steps / log_every + 1) * log_every);
             let o = *outcomes.lock().unwrap();
+            let m = dqn.metrics();
             let done = (o.episodes - last.1.episodes).max(1) as f64;
             let wall = start.elapsed().as_secs_f64();
             state.metrics += &format!(
-                "{},{},{},{},{},{},{},{eval_cols},{},{wall}\n",
+                "{},{},{},{},{},{},{},{},{eval_cols},{},{wall}\n",
                 p.env_steps,
                 p.episodes,
                 window.iter().sum::<f32>() / window.len().max(1) as f32,
-                dqn.epsilon(),
-                p.loss.map_or(String::new(), |l| l.to_string()),
+                m.exploration_rate,
+                m.td_loss.map_or(String::new(), |l| l.to_string()),
+                m.q_values.map_or(String::new(), |q| q.to_string()),
                 (o.collisions - last.1.collisions) as f64 / done,
                 (o.timeouts - last.1.timeouts) as f64 / done,
                 (p.env_steps - last.0) as f64 / (wall - last.2).max(1e-9),
