@@ -78,6 +78,15 @@ impl MergeVecEnv {
         Ok(())
     }
 
+    /// Car-count range of the episodes that start from now on (curriculum stages).
+    pub fn set_car_range(
+        &mut self,
+        min_cars: usize,
+        max_cars: usize,
+    ) -> Result<(), crate::vecenv::EnvError> {
+        self.env.set_car_range(min_cars, max_cars)
+    }
+
     /// A shared handle on the running outcome counts.
     pub fn outcomes(&self) -> Arc<Mutex<Outcomes>> {
         self.outcomes.clone()

@@ -356,6 +356,8 @@ pub struct VecEnv {
     par: Par,
     /// env steps taken since construction (a vector step of N envs counts N)
     env_steps: u64,
+    /// most cars any env can hold now: the largest `max_cars` this env has been configured with
+    n_max: usize,
 }
 
 impl VecEnv {
@@ -391,6 +393,7 @@ impl VecEnv {
             ),
         };
         Ok(VecEnv {
+            n_max: cfg.max_cars,
             cfg,
             n_envs,
             autoreset,
@@ -419,6 +422,18 @@ impl VecEnv {
     pub fn par(&self) -> Par {
         self.par
     }
+    /// Change the car-count range of the episodes that start from now on (a curriculum
+    /// stage); running episodes keep their cars.
+    pub fn set_car_range(&mut self, min_cars: usize, max_cars: usize) -> Result<(), EnvError> {
+        let mut cfg = self.cfg.clone();
+        cfg.min_cars = min_cars;
+        cfg.max_cars = max_cars;
+        cfg.validate()?;
+        self.n_max = self.n_max.max(max_cars);
+        self.cfg = cfg;
+        Ok(())
+    }
+
     /// Env steps taken so far.
     pub fn env_steps(&self) -> u64 {
         self.env_steps
@@ -585,7 +600,7 @@ impl VecEnv {
         let cfg = self.cfg.clone();
         let oc = cfg.observe_cooperation;
         let mode = self.autoreset;
-        let n_max = cfg.max_cars;
+        let n_max = self.n_max;
         let belief = cfg.belief.is_some();
         let view = out.view(actions);
         self.dispatch(

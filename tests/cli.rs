@@ -469,3 +469,45 @@ fn train_config_errors_name_the_key() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
 }
+
+#[test]
+fn train_with_a_curriculum_switches_traffic_between_stages() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("cur.toml");
+    std::fs::write(
+        &cfg,
+        "[train]\nsteps = 4000\nenvs = 4\nfinal_eval_episodes = 10\n\n[[train.curriculum]]\nsteps = 2000\nmin_cars = 5\nmax_cars = 12\n\n[[train.curriculum]]\nsteps = 2000\nmin_cars = 10\nmax_cars = 14\nkeep_replay = false\n",
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    let out = coopmerge(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("curriculum stage 1 at 2000 env steps: 10-14 cars"));
+    let resolved = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(resolved.contains("[[train.curriculum]]"));
+    std::fs::write(
+        &cfg,
+        "[train]\nsteps = 100\n[[train.curriculum]]\nsteps = 50\nmin_cars = 5\nmax_cars = 12\n",
+    )
+    .unwrap();
+    let out = coopmerge(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        dir.path().join("r2").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("add up to 50"));
+}

@@ -172,6 +172,11 @@ impl Dqn {
         }
     }
 
+    /// Forget the replay buffer (a curriculum stage that does not keep it).
+    pub fn clear_replay(&mut self) {
+        self.replay.clear();
+    }
+
     /// Current exploration rate.
     pub fn epsilon(&self) -> f64 {
         epsilon(

@@ -42,6 +42,8 @@ pub trait Replay {
     fn sample(&mut self, n: usize, rng: &mut Xoshiro256PlusPlus, out: &mut Batch);
     /// New priorities from the TD errors of a sampled batch (no-op for uniform replay).
     fn update_priorities(&mut self, index: &[usize], td_error: &[f32]);
+    /// Forget every stored transition (a curriculum stage that starts afresh).
+    fn clear(&mut self);
     /// Everything the buffer holds, for checkpoints.
     fn export(&self) -> ReplayState;
     /// Restore an exported state; the capacity and observation size must match.
@@ -212,6 +214,10 @@ impl Replay for UniformReplay {
         out.weight.resize(n, 1.0);
     }
     fn update_priorities(&mut self, _index: &[usize], _td_error: &[f32]) {}
+    fn clear(&mut self) {
+        self.store.len = 0;
+        self.store.next = 0;
+    }
     fn export(&self) -> ReplayState {
         self.store.export()
     }
@@ -417,6 +423,12 @@ impl Replay for PrioritizedReplay {
             self.max_priority = self.max_priority.max(p);
             self.tree.set(i, p);
         }
+    }
+    fn clear(&mut self) {
+        self.store.len = 0;
+        self.store.next = 0;
+        self.tree = SumTree::new(self.store.capacity);
+        self.max_priority = 1.0;
     }
     fn export(&self) -> ReplayState {
         ReplayState {

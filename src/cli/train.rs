@@ -31,6 +31,22 @@ pub enum Algo {
     Ddqn,
 }
 
+/// One curriculum stage: `steps` env steps with episodes of `min_cars`..=`max_cars` cars.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage {
+    pub steps: u64,
+    pub min_cars: usize,
+    pub max_cars: usize,
+    /// keep the replay buffer from the previous stage (otherwise it starts empty)
+    #[serde(default = "yes")]
+    pub keep_replay: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
 /// Settings of the run itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -54,6 +70,9 @@ pub struct TrainSettings {
     pub eval_episodes: usize,
     /// episodes of the final evaluation
     pub final_eval_episodes: usize,
+    /// curriculum stages in order (e.g. mixed traffic, then dense); empty: the scenario's car
+    /// range throughout. Their steps must add up to `steps`; one ε schedule spans the run.
+    pub curriculum: Vec<Stage>,
 }
 
 impl Default for TrainSettings {
@@ -70,6 +89,7 @@ impl Default for TrainSettings {
             eval_every: 0,
             eval_episodes: 200,
             final_eval_episodes: 1000,
+            curriculum: Vec::new(),
         }
     }
 }
@@ -219,6 +239,21 @@ impl RunConfig {
             self.dqn.buffer_size >= self.dqn.batch_size,
             "dqn.buffer_size must hold at least one batch"
         );
+        if !t.curriculum.is_empty() {
+            let total: u64 = t.curriculum.iter().map(|s| s.steps).sum();
+            anyhow::ensure!(
+                total == t.steps,
+                "train.steps = {} but the curriculum stages add up to {total}",
+                t.steps
+            );
+            for (k, s) in t.curriculum.iter().enumerate() {
+                let mut c = self.scenario.clone();
+                c.min_cars = s.min_cars;
+                c.max_cars = s.max_cars;
+                c.validate()
+                    .with_context(|| format!("train.curriculum[{k}]"))?;
+            }
+        }
         Ok(())
     }
 }
@@ -374,6 +409,24 @@ pub fn run(a: TrainArgs) -> Result<()> {
         Trainer::start(&mut dqn, &mut env, t.seed).map_err(|e| anyhow::anyhow!("{e}"))?
     };
 
+    // Curriculum: the stage of the current env step, applied before every vector step.
+    let stage_at = |steps: u64| -> Option<usize> {
+        let mut end = 0;
+        for (k, s) in t.curriculum.iter().enumerate() {
+            end += s.steps;
+            if steps < end {
+                return Some(k);
+            }
+        }
+        t.curriculum.len().checked_sub(1)
+    };
+    let mut stage = None;
+    if let Some(now) = stage_at(dqn.env_steps()) {
+        for s in &t.curriculum[..=now] {
+            env.set_car_range(s.min_cars, s.max_cars)?;
+        }
+        stage = Some(now);
+    }
     let log_every = (t.steps / 200).max(1000);
     let mut next_log = (dqn.env_steps() / log_every + 1) * log_every;
     let next_multiple = |every: u64| {
@@ -390,6 +443,22 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let progress = Progress::new("train", t.steps as usize, false);
     let start = Instant::now();
     while dqn.env_steps() < t.steps {
+        let now = stage_at(dqn.env_steps());
+        if now != stage {
+            let k = now.expect("stages only advance");
+            let s = &t.curriculum[k];
+            env.set_car_range(s.min_cars, s.max_cars)?;
+            if !s.keep_replay {
+                dqn.clear_replay();
+            }
+            eprintln!(
+                "curriculum stage {k} at {} env steps: {}-{} cars",
+                dqn.env_steps(),
+                s.min_cars,
+                s.max_cars
+            );
+            stage = now;
+        }
         let p = trainer
             .step(&mut dqn, &mut env)
             .map_err(|e| anyhow::anyhow!("{e}"))?
