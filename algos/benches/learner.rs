@@ -1,0 +1,84 @@
+//! Criterion benchmarks of the learner kernels: one DQN update (batch 32, the default
+//! 15-64-32-7 network, prioritized replay), a greedy action for one observation, and the
+//! forward/backward passes alone.
+
+use coopmerge_algos::dqn::{Dqn, DqnConfig};
+use coopmerge_algos::env::EnvBatch;
+use coopmerge_algos::learner::Learner;
+use coopmerge_algos::qnet::{QNet, Workspace};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use rand::{RngExt, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use std::hint::black_box;
+use std::time::Duration;
+
+/// A DQN whose replay holds 5000 random transitions and whose updates are all due.
+fn filled_dqn() -> Dqn {
+    let cfg = DqnConfig {
+        buffer_size: 10_000,
+        train_start: 0,
+        train_freq: 1,
+        ..DqnConfig::default()
+    };
+    let mut dqn = Dqn::new(15, 7, cfg, 0);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+    let mut out = EnvBatch::new(1, 15);
+    for _ in 0..5000 {
+        let obs: Vec<f32> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
+        out.obs
+            .iter_mut()
+            .for_each(|x| *x = rng.random_range(-1.0..1.0));
+        out.reward[0] = [0.0, 0.0, 0.0, 1.0, -1.0][rng.random_range(0..5)];
+        out.terminated[0] = out.reward[0] != 0.0;
+        dqn.observe(&obs, &[rng.random_range(0..7)], &out);
+    }
+    dqn
+}
+
+fn update(c: &mut Criterion) {
+    let mut g = c.benchmark_group("dqn");
+    g.measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(500));
+    let mut dqn = filled_dqn();
+    let mut out = EnvBatch::new(1, 15);
+    let obs = vec![0.1f32; 15];
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("update_batch32", |b| {
+        b.iter(|| {
+            // One more transition makes exactly one update due.
+            dqn.observe(&obs, &[3], &out);
+            black_box(dqn.update())
+        })
+    });
+    out.obs.fill(0.0);
+    let mut a = [0u8];
+    g.bench_function("greedy_action_batch1", |b| {
+        b.iter(|| dqn.act(black_box(&obs), 1, false, &mut a))
+    });
+    g.finish();
+}
+
+fn passes(c: &mut Criterion) {
+    let mut g = c.benchmark_group("qnet");
+    g.measurement_time(Duration::from_secs(2))
+        .warm_up_time(Duration::from_millis(500));
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
+    let net = QNet::new(&[15, 64, 32, 7], &mut rng);
+    let x: Vec<f32> = (0..32 * 15).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut ws = Workspace::default();
+    let mut grad = vec![0.0; net.params.len()];
+    let d_out = vec![0.01f32; 32 * 7];
+    g.bench_function("forward_batch32", |b| {
+        b.iter(|| net.forward(black_box(&x), 32, &mut ws))
+    });
+    g.bench_function("backward_batch32", |b| {
+        b.iter(|| {
+            net.forward(&x, 32, &mut ws);
+            net.backward(black_box(&d_out), 32, &mut ws, &mut grad)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, update, passes);
+criterion_main!(benches);
