@@ -119,6 +119,7 @@ pub struct Dqn {
     grad: Vec<f32>,
     d_out: Vec<f32>,
     td: Vec<f32>,
+    a_star: Vec<usize>,
     updates: u64,
     last_loss: Option<f32>,
     last_q: Option<f32>,
@@ -162,6 +163,7 @@ impl Dqn {
             grad: vec![0.0; n_params],
             d_out: Vec::new(),
             td: Vec::new(),
+            a_star: Vec::new(),
             updates: 0,
             last_loss: None,
             last_q: None,
@@ -195,18 +197,15 @@ impl Dqn {
         // DQN) or the target net (DQN).
         self.target
             .forward(&self.batch.next_obs, b, &mut self.ws_target);
-        let q_next_target = self.ws_target.output(b).to_vec();
-        let a_star: Vec<usize> = if self.cfg.double_q {
-            self.online
-                .forward(&self.batch.next_obs, b, &mut self.ws_online);
-            self.ws_online
-                .output(b)
-                .chunks_exact(na)
-                .map(argmax)
-                .collect()
+        self.a_star.clear();
+        if self.cfg.double_q {
+            self.online.forward(&self.batch.next_obs, b, &mut self.ws_online);
+            self.a_star.extend(self.ws_online.output(b).chunks_exact(na).map(argmax));
         } else {
-            q_next_target.chunks_exact(na).map(argmax).collect()
-        };
+            self.a_star.extend(self.ws_target.output(b).chunks_exact(na).map(argmax));
+        }
+        let q_next_target = self.ws_target.output(b);
+        let a_star = &self.a_star;
         // Loss on Q_online(o, a): its activations stay in the workspace for the backward pass.
         self.online.forward(&self.batch.obs, b, &mut self.ws_online);
         let q = self.ws_online.output(b);

@@ -328,6 +328,7 @@ pub struct PrioritizedReplay {
     max_priority: f64,
     samples: u64,
     scratch: Vec<usize>,
+    removed: Vec<(usize, f64)>,
 }
 
 impl PrioritizedReplay {
@@ -339,6 +340,7 @@ impl PrioritizedReplay {
             max_priority: 1.0,
             samples: 0,
             scratch: Vec::new(),
+            removed: Vec::new(),
         }
     }
 
@@ -393,7 +395,8 @@ impl Replay for PrioritizedReplay {
         assert!(!self.is_empty(), "sampling an empty buffer");
         let distinct = self.cfg.without_replacement && n <= self.store.len;
         self.scratch.clear();
-        let mut removed: Vec<(usize, f64)> = Vec::new();
+        let mut removed = std::mem::take(&mut self.removed);
+        removed.clear();
         for _ in 0..n {
             let total = self.tree.total();
             let i = self
@@ -410,6 +413,7 @@ impl Replay for PrioritizedReplay {
         for &(i, p) in removed.iter().rev() {
             self.tree.set(i, p);
         }
+        self.removed = removed;
         let idx = std::mem::take(&mut self.scratch);
         self.store.gather(&idx, out);
         self.weights(&idx, &mut out.weight);
