@@ -199,10 +199,13 @@ impl Dqn {
             .forward(&self.batch.next_obs, b, &mut self.ws_target);
         self.a_star.clear();
         if self.cfg.double_q {
-            self.online.forward(&self.batch.next_obs, b, &mut self.ws_online);
-            self.a_star.extend(self.ws_online.output(b).chunks_exact(na).map(argmax));
+            self.online
+                .forward(&self.batch.next_obs, b, &mut self.ws_online);
+            self.a_star
+                .extend(self.ws_online.output(b).chunks_exact(na).map(argmax));
         } else {
-            self.a_star.extend(self.ws_target.output(b).chunks_exact(na).map(argmax));
+            self.a_star
+                .extend(self.ws_target.output(b).chunks_exact(na).map(argmax));
         }
         let q_next_target = self.ws_target.output(b);
         let a_star = &self.a_star;
