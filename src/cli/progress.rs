@@ -21,9 +21,11 @@ impl Progress {
         let bar = if !quiet && std::io::stderr().is_terminal() {
             let b = ProgressBar::new(total as u64);
             b.set_style(
-                ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} {per_sec} ETA {eta}")
-                    .expect("valid template")
-                    .progress_chars("=> "),
+                ProgressStyle::with_template(
+                    "{prefix} [{bar:40}] {pos}/{len} {per_sec} ETA {eta} {msg}",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
             );
             b.set_prefix(label.to_string());
             Some(b)
@@ -42,8 +44,14 @@ impl Progress {
     }
 
     pub fn set(&self, done: usize) {
+        self.set_with(done, "");
+    }
+
+    /// `set`, with a status text (the latest metrics) on the bar and in the plain lines.
+    pub fn set_with(&self, done: usize, status: &str) {
         if let Some(b) = &self.bar {
             b.set_position(done as u64);
+            b.set_message(status.to_string());
             return;
         }
         // Plain lines at every 10 %, at most one per 5 s, so quick runs stay quiet.
@@ -60,7 +68,7 @@ impl Progress {
         {
             self.last_ms.store(now_ms, Ordering::Relaxed);
             eprintln!(
-                "{}: {done}/{} ({:.1} s)",
+                "{}: {done}/{} ({:.1} s) {status}",
                 self.label,
                 self.total,
                 now_ms as f64 / 1000.0

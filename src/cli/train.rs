@@ -500,9 +500,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 (o.timeouts - last.1.timeouts) as f64 / done,
                 (p.env_steps - last.0) as f64 / (wall - last.2).max(1e-9),
             );
+            let status = format!(
+                "eps {:.3}  collisions {:.1} %  time-outs {:.1} %",
+                m.exploration_rate,
+                100.0 * (o.collisions - last.1.collisions) as f64 / done,
+                100.0 * (o.timeouts - last.1.timeouts) as f64 / done
+            );
             window.clear();
             last = (p.env_steps, o, wall);
-            progress.set(p.env_steps as usize);
+            progress.set_with(p.env_steps as usize, &status);
         }
         if p.env_steps >= next_ckpt {
             next_ckpt += t.checkpoint_every;
