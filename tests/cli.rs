@@ -10,6 +10,14 @@ fn coopmerge(args: &[&str]) -> std::process::Output {
         .expect("run coopmerge")
 }
 
+/// Run `args`, expect a failure whose message mentions `needle`.
+fn fails_with(args: &[&str], needle: &str) {
+    let out = coopmerge(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(needle), "{args:?}: `{needle}` not in {err}");
+}
+
 fn t3_scene(dir: &std::path::Path) -> std::path::PathBuf {
     let p = dir.join("t3.json");
     std::fs::write(
@@ -433,41 +441,37 @@ fn train_resume_from_a_checkpoint_reproduces_the_uninterrupted_run() {
 #[test]
 fn train_config_errors_name_the_key() {
     let dir = tempfile::tempdir().unwrap();
-    let out = coopmerge(&[
-        "train",
-        "--steps",
-        "100",
-        "--set",
-        "train.stepz=5",
-        "--out",
-        dir.path().join("r").to_str().unwrap(),
-    ]);
-    assert!(!out.status.success());
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("stepz"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (r, r2, none) = (
+        dir.path().join("r"),
+        dir.path().join("r2"),
+        dir.path().join("nothing"),
     );
-    let out = coopmerge(&[
-        "train",
-        "--set",
-        "dqn.gamma=high",
-        "--out",
-        dir.path().join("r2").to_str().unwrap(),
-    ]);
-    assert!(!out.status.success());
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("gamma"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    fails_with(
+        &[
+            "train",
+            "--steps",
+            "100",
+            "--set",
+            "train.stepz=5",
+            "--out",
+            r.to_str().unwrap(),
+        ],
+        "stepz",
     );
-    let out = coopmerge(&[
-        "train",
-        "--resume",
-        dir.path().join("nothing").to_str().unwrap(),
-    ]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
+    fails_with(
+        &[
+            "train",
+            "--set",
+            "dqn.gamma=high",
+            "--out",
+            r2.to_str().unwrap(),
+        ],
+        "gamma",
+    );
+    fails_with(
+        &["train", "--resume", none.to_str().unwrap()],
+        "config.toml",
+    );
 }
 
 #[test]
