@@ -77,6 +77,38 @@ fn passes(c: &mut Criterion) {
             net.backward(black_box(&d_out), 32, &mut ws, &mut grad)
         })
     });
+    // The same batch-32 forward as three faer products (row-major views), for the choice
+    // between faer and the hand-written loops at these sizes.
+    let mut outs: Vec<Vec<f32>> = net.sizes.iter().map(|&s| vec![0.0; 32 * s]).collect();
+    g.bench_function("forward_batch32_faer", |b| {
+        b.iter(|| {
+            outs[0].copy_from_slice(&x);
+            for l in 0..net.n_layers() {
+                let (inp, out) = (net.sizes[l], net.sizes[l + 1]);
+                let (w, bias) = net.layer(l);
+                let (head, tail) = outs.split_at_mut(l + 1);
+                let (xin, z) = (&head[l], &mut tail[0]);
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_row_major_slice_mut(z, 32, out),
+                    faer::Accum::Replace,
+                    faer::MatRef::from_row_major_slice(xin, 32, inp),
+                    faer::MatRef::from_row_major_slice(w, inp, out),
+                    1.0f32,
+                    faer::Par::Seq,
+                );
+                let last = l + 1 == net.n_layers();
+                for row in z.chunks_exact_mut(out) {
+                    for (v, &bb) in row.iter_mut().zip(bias) {
+                        *v += bb;
+                        if !last {
+                            *v = v.max(0.0);
+                        }
+                    }
+                }
+            }
+            black_box(&outs);
+        })
+    });
     g.finish();
 }
 

@@ -111,17 +111,22 @@ impl QNet {
             let (head, tail) = ws.acts.split_at_mut(l + 1);
             let (xin, xout) = (&head[l][..b * inp], &mut tail[0][..b * out]);
             let last = l + 1 == self.n_layers();
-            for r in 0..b {
-                let z = &mut xout[r * out..(r + 1) * out];
-                z.copy_from_slice(bias);
-                for (i, &xi) in xin[r * inp..(r + 1) * inp].iter().enumerate() {
-                    // ReLU outputs are often exactly 0: skip their rows.
-                    if xi != 0.0 {
-                        axpy(xi, &w[i * out..(i + 1) * out], z);
+            // Z = X·W with faer (about 3x faster than hand-written loops at these sizes, see
+            // benches/learner.rs), then the bias and the ReLU.
+            faer::linalg::matmul::matmul(
+                faer::MatMut::from_row_major_slice_mut(xout, b, out),
+                faer::Accum::Replace,
+                faer::MatRef::from_row_major_slice(xin, b, inp),
+                faer::MatRef::from_row_major_slice(w, inp, out),
+                1.0f32,
+                faer::Par::Seq,
+            );
+            for z in xout.chunks_exact_mut(out) {
+                for (v, &bb) in z.iter_mut().zip(bias) {
+                    *v += bb;
+                    if !last {
+                        *v = v.max(0.0);
                     }
-                }
-                if !last {
-                    z.iter_mut().for_each(|v| *v = v.max(0.0));
                 }
             }
         }
@@ -141,26 +146,31 @@ impl QNet {
             let xin = &ws.acts[l][..b * inp];
             let (dlo, dhi) = ws.delta.split_at_mut(l + 1);
             let dz = &dhi[0][..b * out];
-            for r in 0..b {
-                let dzr = &dz[r * out..(r + 1) * out];
+            // dW = Xᵀ·dZ, db = Σ_r dZ[r], dX = dZ·Wᵀ masked by the ReLU of the layer below.
+            faer::linalg::matmul::matmul(
+                faer::MatMut::from_row_major_slice_mut(gw, inp, out),
+                faer::Accum::Replace,
+                faer::MatRef::from_row_major_slice(xin, b, inp).transpose(),
+                faer::MatRef::from_row_major_slice(dz, b, out),
+                1.0f32,
+                faer::Par::Seq,
+            );
+            for dzr in dz.chunks_exact(out) {
                 axpy(1.0, dzr, gb);
-                for (i, &xi) in xin[r * inp..(r + 1) * inp].iter().enumerate() {
-                    if xi != 0.0 {
-                        axpy(xi, dzr, &mut gw[i * out..(i + 1) * out]);
-                    }
-                }
             }
             if l > 0 {
-                // Through the weights, then the ReLU of the layer below (its output > 0).
                 let dx = &mut dlo[l][..b * inp];
-                for r in 0..b {
-                    let dzr = &dz[r * out..(r + 1) * out];
-                    for i in 0..inp {
-                        dx[r * inp + i] = if xin[r * inp + i] > 0.0 {
-                            dot(&w[i * out..(i + 1) * out], dzr)
-                        } else {
-                            0.0
-                        };
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_row_major_slice_mut(dx, b, inp),
+                    faer::Accum::Replace,
+                    faer::MatRef::from_row_major_slice(dz, b, out),
+                    faer::MatRef::from_row_major_slice(w, inp, out).transpose(),
+                    1.0f32,
+                    faer::Par::Seq,
+                );
+                for (d, &a) in dx.iter_mut().zip(xin) {
+                    if a <= 0.0 {
+                        *d = 0.0;
                     }
                 }
             }
@@ -195,23 +205,6 @@ impl QNet {
             .collect();
         safetensors::tensor::serialize(views, None).expect("in-memory serialisation cannot fail")
     }
-}
-
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    // Eight partial sums let the compiler vectorise without reassociating a single sum.
-    let mut acc = [0.0f32; 8];
-    let n = a.len() / 8 * 8;
-    for (ca, cb) in a[..n].chunks_exact(8).zip(b[..n].chunks_exact(8)) {
-        for k in 0..8 {
-            acc[k] = ca[k].mul_add(cb[k], acc[k]);
-        }
-    }
-    let mut s = acc.iter().sum::<f32>();
-    for k in n..a.len() {
-        s += a[k] * b[k];
-    }
-    s
 }
 
 #[inline]

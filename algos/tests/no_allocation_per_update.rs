@@ -1,0 +1,72 @@
+//! A DQN update allocates nothing once its buffers exist (the learner issue's requirement),
+//! checked with a counting global allocator around a run of updates.
+
+use coopmerge_algos::dqn::{Dqn, DqnConfig};
+use coopmerge_algos::env::EnvBatch;
+use coopmerge_algos::learner::Learner;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn updates_and_greedy_actions_do_not_allocate() {
+    let cfg = DqnConfig {
+        buffer_size: 2000,
+        train_start: 0,
+        train_freq: 1,
+        ..DqnConfig::default()
+    };
+    let mut dqn = Dqn::new(15, 7, cfg, 0);
+    let mut out = EnvBatch::new(1, 15);
+    let obs = vec![0.1f32; 15];
+    let mut a = [0u8];
+    // Warm-up: the buffers grow to their sizes here.
+    for k in 0..300 {
+        out.obs
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, x)| *x = ((i + k) % 7) as f32 / 7.0);
+        out.reward[0] = (k % 3) as f32 - 1.0;
+        dqn.observe(&obs, &[(k % 7) as u8], &out);
+        dqn.update();
+        dqn.act(&obs, 1, true, &mut a);
+    }
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    assert!(
+        before > 0,
+        "the counting allocator sees the warm-up allocations"
+    );
+    for k in 0..200 {
+        out.reward[0] = (k % 3) as f32 - 1.0;
+        dqn.observe(&obs, &[(k % 7) as u8], &out);
+        assert!(dqn.update().is_some());
+        dqn.act(&obs, 1, true, &mut a);
+    }
+    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations in 200 updates",
+        after - before
+    );
+}
