@@ -274,6 +274,17 @@ impl Scenario {
         sort_by_position(&s[..n], &mut order[..n]);
     }
 
+    /// A scenario at step 0 with `ego` and cars given as (s, v, cooperation, desired_speed) in
+    /// id order (s in m, speeds in m/s). Panics past `MAX_CARS` cars.
+    pub fn with_cars(ego: Ego, cars: &[(f64, f64, f64, f64)]) -> Self {
+        let mut sc = Scenario::empty();
+        sc.ego = ego;
+        for &(s, v, c, d) in cars {
+            sc.push_car(s, v, c, d);
+        }
+        sc
+    }
+
     /// Append a car (the next id). Panics past `MAX_CARS`; callers validate first.
     pub fn push_car(&mut self, s: f64, v: f64, cooperation: f64, desired_speed: f64) {
         let k = self.n_cars;

@@ -162,16 +162,20 @@ impl SceneFile {
 
     /// The scene as a scenario at step 0.
     pub fn to_scenario(&self) -> Scenario {
-        let mut sc = Scenario::empty();
-        sc.ego = Ego {
-            lane: self.ego.lane,
-            s: self.ego.s,
-            v: self.ego.v,
-            a: self.ego.a,
-        };
-        for c in &self.cars {
-            sc.push_car(c.s, c.v, c.cooperation, c.desired_speed);
-        }
-        sc
+        let e = &self.ego;
+        let cars: Vec<_> = self
+            .cars
+            .iter()
+            .map(|c| (c.s, c.v, c.cooperation, c.desired_speed))
+            .collect();
+        Scenario::with_cars(
+            Ego {
+                lane: e.lane,
+                s: e.s,
+                v: e.v,
+                a: e.a,
+            },
+            &cars,
+        )
     }
 }

@@ -27,16 +27,15 @@ fn grid(points: usize) -> BeliefConfig {
 }
 
 fn worked_example() -> Scenario {
-    let mut sc = Scenario::empty();
-    sc.ego = Ego {
-        lane: Lane::Merge,
-        s: 35.0,
-        v: 5.0,
-        a: 0.0,
-    };
-    sc.push_car(85.0, 4.9, 1.0, 5.0);
-    sc.push_car(70.0, 4.9, 0.0, 5.0);
-    sc
+    Scenario::with_cars(
+        Ego {
+            lane: Lane::Merge,
+            s: 35.0,
+            v: 5.0,
+            a: 0.0,
+        },
+        &[(85.0, 4.9, 1.0, 5.0), (70.0, 4.9, 0.0, 5.0)],
+    )
 }
 
 #[test]
@@ -221,15 +220,15 @@ fn grid_filter_estimates_continuous_levels_better() {
 fn encodings_spec_7_5() {
     let cfg = ScenarioConfig::default();
     // figure_paper scene: car 3 (k = 1) is front and fore_main, car 2 (k = 0) rear_main and merge.
-    let mut sc = Scenario::empty();
-    sc.ego = Ego {
-        lane: Lane::Merge,
-        s: 38.0,
-        v: 10.0,
-        a: 0.0,
-    };
-    sc.push_car(80.0, 10.0, 1.0, 5.0);
-    sc.push_car(107.0, 10.0, 0.0, 5.0);
+    let sc = Scenario::with_cars(
+        Ego {
+            lane: Lane::Merge,
+            s: 38.0,
+            v: 10.0,
+            a: 0.0,
+        },
+        &[(80.0, 10.0, 1.0, 5.0), (107.0, 10.0, 0.0, 5.0)],
+    );
     let mut b = Belief::new(&binary());
     let prev = sc;
     let mut next = sc;

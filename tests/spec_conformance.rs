@@ -17,17 +17,15 @@ fn close(a: f64, b: f64, tol: f64) -> bool {
 }
 
 fn scene(ego: (Lane, f64, f64, f64), cars: &[(f64, f64, f64, f64)]) -> Scenario {
-    let mut sc = Scenario::empty();
-    sc.ego = Ego {
-        lane: ego.0,
-        s: ego.1,
-        v: ego.2,
-        a: ego.3,
-    };
-    for &(s, v, c, vd) in cars {
-        sc.push_car(s, v, c, vd);
-    }
-    sc
+    Scenario::with_cars(
+        Ego {
+            lane: ego.0,
+            s: ego.1,
+            v: ego.2,
+            a: ego.3,
+        },
+        cars,
+    )
 }
 
 #[test]
