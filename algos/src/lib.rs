@@ -12,6 +12,7 @@ pub mod checkpoint;
 pub mod dqn;
 pub mod env;
 pub mod learner;
+pub mod mcts;
 pub mod mlp;
 pub mod qnet;
 pub mod replay;
