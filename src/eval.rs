@@ -8,8 +8,10 @@ use crate::belief::Belief;
 use crate::config::{ScenarioConfig, MAX_CARS};
 use crate::observation::{neighbours_sorted, OBS_DIM};
 use crate::par::Par;
+use crate::plan::MergeModel;
 use crate::rng::{stream, Domain};
 use crate::scenario::Scenario;
+use coopmerge_algos::mcts::Dpw;
 use coopmerge_algos::stats::{mean_interval, wilson_interval, Z95};
 use rand::RngExt;
 use rayon::prelude::*;
@@ -22,6 +24,11 @@ pub enum Policy {
     /// greedy in the Q-values of a feed-forward network over the (normalised, belief-encoded)
     /// observation; action = index of the first maximum + 1
     Network(std::sync::Arc<coopmerge_algos::mlp::Mlp>),
+    /// MCTS-DPW on the merge model under a driver assumption (spec 10)
+    Planner {
+        assumption: crate::plan::Assumption,
+        dpw: coopmerge_algos::mcts::DpwConfig,
+    },
 }
 
 impl From<BaselinePolicy> for Policy {
@@ -76,6 +83,10 @@ pub fn run_episode(
 ) -> EpisodeStats {
     let mut ret = 0.0;
     let mut belief = cfg.belief.as_ref().map(Belief::new);
+    let mut planner = match policy {
+        Policy::Planner { dpw, .. } => Some(Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone())),
+        _ => None,
+    };
     let mut seen = [0u32; MAX_CARS];
     let mut filter = FilterStats::default();
     loop {
@@ -92,6 +103,10 @@ pub fn run_episode(
                 net.greedy(&x)
                     .expect("the network's input size was checked against 15") as u8
                     + 1
+            }
+            Policy::Planner { assumption, .. } => {
+                let p = planner.as_mut().expect("built above");
+                p.plan(&assumption.model_of(&sc), rng).0 as u8 + 1
             }
         };
         let prev = sc;

@@ -25,6 +25,7 @@ pub mod geometry;
 pub mod learn;
 pub mod observation;
 pub mod par;
+pub mod plan;
 pub mod rng;
 pub mod scenario;
 pub mod scene;

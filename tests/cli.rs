@@ -515,3 +515,38 @@ fn train_with_a_curriculum_switches_traffic_between_stages() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("add up to 50"));
 }
+
+#[test]
+fn eval_of_the_mcts_baselines() {
+    for p in ["mcts-fo", "mcts-c0", "mcts-c0.5", "mcts-c1"] {
+        let args = [
+            "eval",
+            "--policy",
+            p,
+            "--episodes",
+            "4",
+            "--iterations",
+            "20",
+            "--depth",
+            "10",
+            "--json",
+        ];
+        let one = coopmerge(&[&args[..], &["--threads", "1"]].concat());
+        assert!(
+            one.status.success(),
+            "{p}: {}",
+            String::from_utf8_lossy(&one.stderr)
+        );
+        let two = coopmerge(&[&args[..], &["--threads", "2"]].concat());
+        assert_eq!(
+            one.stdout, two.stdout,
+            "{p}: results do not depend on the threads"
+        );
+        let v: serde_json::Value = serde_json::from_slice(&one.stdout).unwrap();
+        assert_eq!(v["episodes"], 4);
+    }
+    fails_with(
+        &["eval", "--policy", "mcts-c2", "--episodes", "1"],
+        "mcts-c2",
+    );
+}

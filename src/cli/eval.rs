@@ -26,10 +26,24 @@ pub enum ObsMode {
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// policy to evaluate: `keep`, `random`, or a Q-network file (safetensors, tensors l1.weight
-    /// [out, in], l1.bias, l2.*, ... in float32), acted on greedily
+    /// policy to evaluate: `keep`, `random`, a planner `mcts-fo`, `mcts-c0`, `mcts-c0.5`,
+    /// `mcts-c1`, or a Q-network file (safetensors, tensors l1.weight [out, in], l1.bias, l2.*,
+    /// ... in float32), acted on greedily
     #[arg(long)]
     policy: String,
+    /// planner iterations per decision
+    #[arg(long, default_value_t = 100)]
+    iterations: usize,
+    /// planner search depth, decisions
+    #[arg(long, default_value_t = 40)]
+    depth: usize,
+    /// planner wall-clock budget per decision, ms (on top of --iterations); off by default as
+    /// in the paper's experiments
+    #[arg(long)]
+    budget_ms: Option<u64>,
+    /// assumed-c planners use the true desired speeds instead of the reference's 15 m/s
+    #[arg(long)]
+    assume_true_desired_speed: bool,
     /// what a network policy observes
     #[arg(long, value_enum, default_value_t = ObsMode::Plain)]
     obs: ObsMode,
@@ -77,6 +91,36 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let policy: Policy = match a.policy.as_str() {
         "keep" => BaselinePolicy::Keep.into(),
         "random" => BaselinePolicy::Random.into(),
+        p if p.starts_with("mcts-") => {
+            use coopmerge::plan::Assumption;
+            let assumption = match &p[5..] {
+                "fo" => Assumption::TrueModel,
+                c => {
+                    let level: f64 = c
+                        .strip_prefix('c')
+                        .and_then(|x| x.parse().ok())
+                        .filter(|x: &f64| (0.0..=1.0).contains(x))
+                        .with_context(|| {
+                            format!("--policy {p}: expected mcts-fo or mcts-cX with X in [0, 1]")
+                        })?;
+                    Assumption::Cooperation {
+                        level,
+                        true_desired_speed: a.assume_true_desired_speed,
+                    }
+                }
+            };
+            anyhow::ensure!(
+                a.iterations > 0 && a.depth > 0,
+                "--iterations and --depth must be at least 1"
+            );
+            let dpw = coopmerge_algos::mcts::DpwConfig {
+                iterations: a.iterations,
+                depth: a.depth,
+                max_time: a.budget_ms.map(std::time::Duration::from_millis),
+                ..Default::default()
+            };
+            Policy::Planner { assumption, dpw }
+        }
         path => {
             let net = Mlp::load(std::path::Path::new(path))
                 .with_context(|| format!("--policy {path}"))?;
