@@ -550,3 +550,28 @@ fn eval_of_the_mcts_baselines() {
         "mcts-c2",
     );
 }
+
+#[test]
+fn bench_mcts_prints_decisions_per_second() {
+    let out = coopmerge(&[
+        "bench",
+        "mcts",
+        "--decisions",
+        "20",
+        "--iterations",
+        "10",
+        "--depth",
+        "5",
+        "--threads",
+        "2",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["decisions_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["decisions"], 20);
+}

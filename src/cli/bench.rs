@@ -21,6 +21,26 @@ pub struct BenchArgs {
 enum BenchWhat {
     /// Vectorized env throughput (random actions, same-step autoreset with burn-in)
     Env(EnvBench),
+    /// MCTS-DPW decisions per second on dense traffic (MCTS (FO), 100 iterations, depth 40)
+    Mcts(MctsBench),
+}
+
+#[derive(Args)]
+struct MctsBench {
+    /// decisions to time (taken along episodes of the planner itself)
+    #[arg(long, default_value_t = 2000)]
+    decisions: usize,
+    #[arg(long, default_value_t = 100)]
+    iterations: usize,
+    #[arg(long, default_value_t = 40)]
+    depth: usize,
+    /// worker threads (each plans its own episodes)
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -64,6 +84,7 @@ struct EnvReport {
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.what {
         BenchWhat::Env(b) => env(b),
+        BenchWhat::Mcts(b) => mcts(b),
     }
 }
 
@@ -137,6 +158,60 @@ fn env(b: EnvBench) -> Result<()> {
             r.vehicle_steps_per_s / 1e6,
             episodes
         );
+    }
+    Ok(())
+}
+
+fn mcts(b: MctsBench) -> Result<()> {
+    use coopmerge::plan::MergeModel;
+    use coopmerge::scenario::Scenario;
+    use coopmerge_algos::mcts::{Dpw, DpwConfig};
+    use rayon::prelude::*;
+    anyhow::ensure!(
+        b.decisions > 0 && b.threads > 0 && b.iterations > 0 && b.depth > 0,
+        "--decisions, --threads, --iterations and --depth must be at least 1"
+    );
+    let cfg = b.scenario.resolve()?;
+    let per_thread = b.decisions.div_ceil(b.threads);
+    let dpw = DpwConfig {
+        iterations: b.iterations,
+        depth: b.depth,
+        ..DpwConfig::default()
+    };
+    // Each worker plans along its own seeded episodes and reports its decision times.
+    let work = |w: usize| -> Vec<f64> {
+        let mut planner = Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone());
+        let mut env_rng = stream(1, w as u64, Domain::Scenario);
+        let mut rng = stream(1, w as u64, Domain::Policy);
+        let mut sc = Scenario::sample(&cfg, &mut env_rng);
+        let mut times = Vec::with_capacity(per_thread);
+        while times.len() < per_thread {
+            let t0 = Instant::now();
+            let (a, _) = planner.plan(&sc, &mut rng);
+            times.push(t0.elapsed().as_secs_f64());
+            let o = sc.step(a as u8 + 1, &cfg);
+            if o.terminated || o.truncated {
+                sc = Scenario::sample(&cfg, &mut env_rng);
+            }
+        }
+        times
+    };
+    let start = Instant::now();
+    let mut times: Vec<f64> = match Par::threads(b.threads).pool() {
+        Some(pool) => pool.install(|| (0..b.threads).into_par_iter().flat_map(work).collect()),
+        None => work(0),
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    times.sort_by(f64::total_cmp);
+    let median_ms = 1e3 * times[times.len() / 2];
+    let report = serde_json::json!({
+        "decisions": times.len(), "threads": b.threads, "iterations": b.iterations, "depth": b.depth,
+        "seconds": seconds, "decisions_per_s": times.len() as f64 / seconds, "median_decision_ms": median_ms,
+    });
+    if b.json {
+        println!("{report}");
+    } else {
+        println!("{} decisions in {seconds:.2} s on {} thread(s): {:.0} decisions/s, median {median_ms:.3} ms", times.len(), b.threads, times.len() as f64 / seconds);
     }
     Ok(())
 }
