@@ -24,6 +24,19 @@ pub enum ObsMode {
     Belief,
 }
 
+impl ObsMode {
+    /// Configure the scenario for this observation mode (a belief keeps any `--belief` choice).
+    pub fn apply(self, cfg: &mut coopmerge::config::ScenarioConfig) {
+        match self {
+            ObsMode::Plain => {}
+            ObsMode::Fo => cfg.observe_cooperation = true,
+            ObsMode::Belief => {
+                cfg.belief.get_or_insert_with(Default::default);
+            }
+        }
+    }
+}
+
 #[derive(Args)]
 pub struct EvalArgs {
     /// policy to evaluate: `keep`, `random`, a planner `mcts-fo`, `mcts-c0`, `mcts-c0.5`,
@@ -79,15 +92,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes > 0, "--episodes must be at least 1");
     anyhow::ensure!(a.threads > 0, "--threads must be at least 1");
     let mut cfg = a.scenario.resolve()?;
-    match a.obs {
-        ObsMode::Plain => {}
-        ObsMode::Fo => cfg.observe_cooperation = true,
-        ObsMode::Belief => {
-            if cfg.belief.is_none() {
-                cfg.belief = Some(coopmerge::belief::BeliefConfig::default());
-            }
-        }
-    }
+    a.obs.apply(&mut cfg);
     let policy: Policy = match a.policy.as_str() {
         "keep" => BaselinePolicy::Keep.into(),
         "random" => BaselinePolicy::Random.into(),

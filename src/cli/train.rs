@@ -215,13 +215,7 @@ impl RunConfig {
 
     /// Apply the observation mode and check every value.
     fn finish(&mut self) -> Result<()> {
-        match self.train.obs {
-            ObsMode::Plain => {}
-            ObsMode::Fo => self.scenario.observe_cooperation = true,
-            ObsMode::Belief => {
-                self.scenario.belief.get_or_insert_with(Default::default);
-            }
-        }
+        self.train.obs.apply(&mut self.scenario);
         self.dqn.double_q = self.train.algo == Algo::Ddqn;
         self.dqn.max_steps = self.train.steps;
         self.scenario.validate()?;
