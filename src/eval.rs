@@ -73,13 +73,76 @@ pub struct FilterStats {
 /// Steps a car must have been observed before its estimate is judged.
 pub const FILTER_WARMUP_STEPS: u32 = 5;
 
+/// One decision of a recorded episode: the scene after the step, the action that led to it
+/// (none for the initial frame), its reward, and the ego's belief after the update (one estimate
+/// per car slot, for the cars present).
+#[derive(Debug, Clone, Serialize)]
+pub struct Frame {
+    pub scenario: Scenario,
+    pub action: Option<u8>,
+    pub reward: f64,
+    pub belief: Option<Vec<f64>>,
+}
+
+impl Frame {
+    fn of(sc: &Scenario, action: Option<u8>, reward: f64, belief: Option<&Belief>) -> Self {
+        Frame {
+            scenario: *sc,
+            action,
+            reward,
+            belief: belief.map(|b| b.estimates()[..sc.n_cars()].to_vec()),
+        }
+    }
+}
+
 /// Run one episode of `policy` from `sc`, using `rng` for random actions; with `cfg.belief`
 /// the filter runs along and its accuracy is counted.
 pub fn run_episode(
+    sc: Scenario,
+    cfg: &ScenarioConfig,
+    policy: &Policy,
+    rng: &mut crate::rng::Rng,
+) -> EpisodeStats {
+    run_episode_observed(sc, cfg, policy, rng, &mut |_, _, _, _| {})
+}
+
+/// `run_episode`, keeping every frame (for figures and renders).
+pub fn record_episode(
+    sc: Scenario,
+    cfg: &ScenarioConfig,
+    policy: &Policy,
+    rng: &mut crate::rng::Rng,
+) -> (EpisodeStats, Vec<Frame>) {
+    // The initial belief is the prior, which a filter built from the config holds.
+    let prior = cfg.belief.as_ref().map(Belief::new);
+    let mut frames = vec![Frame::of(&sc, None, 0.0, prior.as_ref())];
+    let stats = run_episode_observed(sc, cfg, policy, rng, &mut |sc, a, r, b| {
+        frames.push(Frame::of(sc, Some(a), r, b))
+    });
+    (stats, frames)
+}
+
+/// The initial scene of evaluation episode `e` of `seed`: the same for every policy and
+/// observation mode (the observation options draw nothing), so policies are compared on the
+/// same states.
+pub fn episode_start(cfg: &ScenarioConfig, seed: u64, e: u64) -> Scenario {
+    Scenario::sample(cfg, &mut stream(seed, e, Domain::Scenario))
+}
+
+/// The policy's own stream for evaluation episode `e` of `seed` (random actions, planners).
+pub fn episode_rng(seed: u64, e: u64) -> crate::rng::Rng {
+    stream(seed, e, Domain::Policy)
+}
+
+/// Called after every step with the new scene, the action, its reward and the updated belief.
+type StepObserver<'a> = dyn FnMut(&Scenario, u8, f64, Option<&Belief>) + 'a;
+
+fn run_episode_observed(
     mut sc: Scenario,
     cfg: &ScenarioConfig,
     policy: &Policy,
     rng: &mut crate::rng::Rng,
+    on_step: &mut StepObserver,
 ) -> EpisodeStats {
     let mut ret = 0.0;
     let mut belief = cfg.belief.as_ref().map(Belief::new);
@@ -133,6 +196,7 @@ pub fn run_episode(
                 }
             }
         }
+        on_step(&sc, action, o.reward, belief.as_ref());
         if o.terminated || o.truncated {
             return EpisodeStats {
                 steps: sc.t,
@@ -147,7 +211,7 @@ pub fn run_episode(
 }
 
 /// Aggregated metrics in percent, with 95 % intervals.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct EvalSummary {
     pub episodes: usize,
     pub collision_pct: f64,
@@ -240,13 +304,8 @@ pub fn evaluate_baseline(
     let policy: Policy = policy.into();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let one = |e: usize| {
-        let sc = Scenario::sample(cfg, &mut stream(seed, e as u64, Domain::Scenario));
-        let stats = run_episode(
-            sc,
-            cfg,
-            &policy,
-            &mut stream(seed, e as u64, Domain::Policy),
-        );
+        let sc = episode_start(cfg, seed, e as u64);
+        let stats = run_episode(sc, cfg, &policy, &mut episode_rng(seed, e as u64));
         let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         if k % 64 == 0 || k == episodes {
             progress(k);

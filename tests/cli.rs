@@ -223,6 +223,8 @@ fn every_subcommand_has_help() {
         vec!["bench", "--help"],
         vec!["bench", "env", "--help"],
         vec!["train", "--help"],
+        vec!["reproduce", "--help"],
+        vec!["render", "--help"],
     ] {
         let out = coopmerge(&args);
         assert!(out.status.success());

@@ -102,3 +102,29 @@ fn evaluation_does_not_depend_on_threads() {
     ));
     assert_ne!(a, c);
 }
+
+/// `reproduce` compares policies on the same states: the observation options (RL (FO), belief)
+/// draw nothing, so evaluation episode e starts from the same scene in every mode.
+#[test]
+fn evaluation_states_are_the_same_for_every_observation_mode() {
+    use coopmerge::eval::episode_start;
+    let plain = ScenarioConfig::with_traffic(Traffic::Dense);
+    let fo = ScenarioConfig {
+        observe_cooperation: true,
+        ..plain.clone()
+    };
+    let belief = ScenarioConfig {
+        belief: Some(Default::default()),
+        ..plain.clone()
+    };
+    for e in 0..50 {
+        let a = episode_start(&plain, 2019, e);
+        for cfg in [&fo, &belief] {
+            let b = episode_start(cfg, 2019, e);
+            assert_eq!(
+                serde_json::to_string(&a).unwrap(),
+                serde_json::to_string(&b).unwrap()
+            );
+        }
+    }
+}

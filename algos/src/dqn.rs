@@ -128,6 +128,10 @@ pub struct Dqn {
     targeted_episodes: u64,
     /// hard target copies so far
     pub target_copies: u64,
+    /// the ε schedule runs over env steps `eps_origin..eps_origin + eps_span` (the whole run
+    /// unless a curriculum stage restarts it)
+    eps_origin: u64,
+    eps_span: u64,
 }
 
 impl Dqn {
@@ -170,6 +174,8 @@ impl Dqn {
             episodes: 0,
             targeted_episodes: 0,
             target_copies: 0,
+            eps_origin: 0,
+            eps_span: cfg.max_steps,
             cfg,
         }
     }
@@ -179,11 +185,19 @@ impl Dqn {
         self.replay.clear();
     }
 
+    /// Run the ε schedule again from 1, over env steps `origin..origin + span` (a curriculum
+    /// stage trained as a new run, as the reference's manual curriculum did: spec 8.3). It is a
+    /// function of the stage, not state: a resumed run sets it again from the stage.
+    pub fn set_exploration_schedule(&mut self, origin: u64, span: u64) {
+        self.eps_origin = origin;
+        self.eps_span = span.max(1);
+    }
+
     /// Current exploration rate.
     pub fn epsilon(&self) -> f64 {
         epsilon(
-            self.env_steps,
-            self.cfg.max_steps,
+            self.env_steps.saturating_sub(self.eps_origin),
+            self.eps_span,
             self.cfg.eps_fraction,
             self.cfg.eps_end,
         )
@@ -509,6 +523,24 @@ mod tests {
         assert!((epsilon(750_000, 3_000_000, 0.5, 0.01) - 0.505).abs() < 1e-12);
         assert_eq!(epsilon(0, 3_000_000, 0.5, 0.01), 1.0);
         assert_eq!(epsilon(2_000_000, 3_000_000, 0.5, 0.01), 0.01);
+    }
+
+    #[test]
+    fn a_restarted_exploration_schedule_runs_from_one_over_its_stage() {
+        let cfg = DqnConfig {
+            max_steps: 3_000_000,
+            ..DqnConfig::default()
+        };
+        let mut d = Dqn::new(3, 2, cfg, 0);
+        d.env_steps = 1_500_000;
+        assert_eq!(d.epsilon(), 0.01);
+        // The second of two 1.5e6-step stages, as a new run: ε(0) = 1, ε(375 000) = 0.505.
+        d.set_exploration_schedule(1_500_000, 1_500_000);
+        assert_eq!(d.epsilon(), 1.0);
+        d.env_steps = 1_875_000;
+        assert!((d.epsilon() - 0.505).abs() < 1e-12);
+        d.env_steps = 2_250_000;
+        assert_eq!(d.epsilon(), 0.01);
     }
 
     fn solves_chain(double_q: bool, prioritized: bool) {

@@ -10,11 +10,14 @@
 
 pub mod checkpoint;
 pub mod dqn;
+pub mod drqn;
 pub mod env;
 pub mod learner;
+pub mod lstm;
 pub mod mcts;
 pub mod mlp;
 pub mod qnet;
 pub mod replay;
+pub mod seqreplay;
 pub mod stats;
 pub mod testenv;

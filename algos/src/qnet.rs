@@ -135,6 +135,30 @@ impl QNet {
     /// Gradient of the loss whose derivative with respect to the outputs of the last
     /// `forward` is `d_out` [b x outputs]; the result goes to `grad` (same layout as `params`).
     pub fn backward(&self, d_out: &[f32], b: usize, ws: &mut Workspace, grad: &mut [f32]) {
+        self.backward_impl(d_out, b, ws, grad, None);
+    }
+
+    /// `backward`, also writing the gradient with respect to the inputs to `d_in` [b x inputs]
+    /// (for a network below this one, as the LSTM under the recurrent head).
+    pub fn backward_to_input(
+        &self,
+        d_out: &[f32],
+        b: usize,
+        ws: &mut Workspace,
+        grad: &mut [f32],
+        d_in: &mut [f32],
+    ) {
+        self.backward_impl(d_out, b, ws, grad, Some(d_in));
+    }
+
+    fn backward_impl(
+        &self,
+        d_out: &[f32],
+        b: usize,
+        ws: &mut Workspace,
+        grad: &mut [f32],
+        mut d_in: Option<&mut [f32]>,
+    ) {
         grad.fill(0.0);
         let nl = self.n_layers();
         ws.delta[nl][..b * self.outputs()].copy_from_slice(&d_out[..b * self.outputs()]);
@@ -173,6 +197,16 @@ impl QNet {
                         *d = 0.0;
                     }
                 }
+            } else if let Some(dx) = d_in.as_deref_mut() {
+                // The network's input is not a ReLU output: no mask.
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_row_major_slice_mut(&mut dx[..b * inp], b, inp),
+                    faer::Accum::Replace,
+                    faer::MatRef::from_row_major_slice(dz, b, out),
+                    faer::MatRef::from_row_major_slice(w, inp, out).transpose(),
+                    1.0f32,
+                    faer::Par::Seq,
+                );
             }
         }
     }

@@ -1,8 +1,11 @@
-//! Command-line interface (clap): `rollout`, `eval`, `bench`.
+//! Command-line interface (clap): `rollout`, `eval`, `bench`, `train`, `reproduce`, `render`.
 
 mod bench;
 pub(crate) mod eval;
+pub(crate) mod figures;
 mod progress;
+mod render;
+mod reproduce;
 mod rollout;
 mod train;
 
@@ -32,6 +35,11 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Train DQN / Double DQN on merge-v0 and evaluate the result greedily
     Train(train::TrainArgs),
+    /// Reproduce the paper: train RL, RL (FO) and belief RL, evaluate them and the four MCTS
+    /// baselines on the same dense episodes, write the table and the figures
+    Reproduce(reproduce::ReproduceArgs),
+    /// Draw a scene file or an evaluation episode of a run directory (png, svg or gif)
+    Render(render::RenderArgs),
 }
 
 /// Scenario options shared by subcommands.
@@ -74,5 +82,7 @@ pub fn run() -> Result<()> {
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
+        Command::Reproduce(a) => reproduce::run(a),
+        Command::Render(a) => render::run(a),
     }
 }

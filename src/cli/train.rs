@@ -41,6 +41,10 @@ pub struct Stage {
     /// keep the replay buffer from the previous stage (otherwise it starts empty)
     #[serde(default = "yes")]
     pub keep_replay: bool,
+    /// run the ε schedule again from 1 over this stage, as a second training run would (the
+    /// reference's manual curriculum, spec 8.3); otherwise one schedule spans the whole run
+    #[serde(default)]
+    pub restart_exploration: bool,
 }
 
 fn yes() -> bool {
@@ -71,7 +75,8 @@ pub struct TrainSettings {
     /// episodes of the final evaluation
     pub final_eval_episodes: usize,
     /// curriculum stages in order (e.g. mixed traffic, then dense); empty: the scenario's car
-    /// range throughout. Their steps must add up to `steps`; one ε schedule spans the run.
+    /// range throughout. Their steps must add up to `steps`; one ε schedule spans the run
+    /// unless a stage restarts it.
     pub curriculum: Vec<Stage>,
 }
 
@@ -145,7 +150,7 @@ pub struct TrainArgs {
 }
 
 /// Set `key` (dotted) in a TOML tree to `raw`, read as a TOML value (or a string).
-fn set_key(root: &mut toml::Value, key: &str, raw: &str) -> Result<()> {
+pub(crate) fn set_key(root: &mut toml::Value, key: &str, raw: &str) -> Result<()> {
     let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
         Ok(mut t) => t.remove("v").expect("parsed"),
         Err(_) => toml::Value::String(raw.to_string()),
@@ -214,7 +219,7 @@ impl RunConfig {
     }
 
     /// Apply the observation mode and check every value.
-    fn finish(&mut self) -> Result<()> {
+    pub(crate) fn finish(&mut self) -> Result<()> {
         self.train.obs.apply(&mut self.scenario);
         self.dqn.double_q = self.train.algo == Algo::Ddqn;
         self.dqn.max_steps = self.train.steps;
@@ -252,7 +257,7 @@ impl RunConfig {
     }
 }
 
-fn merge(base: &mut toml::Value, over: toml::Value) {
+pub(crate) fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
         (toml::Value::Table(b), toml::Value::Table(o)) => {
             for (k, v) in o {
@@ -277,6 +282,9 @@ struct LoopState {
     best_params: Option<Vec<f32>>,
     metrics: String,
 }
+
+/// The trained network in a run directory (written last, atomically: a run with it is done).
+pub const POLICY_FILE: &str = "policy.safetensors";
 
 const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,losses/q_values,train/collision_rate,train/timeout_rate,eval/collision_rate,eval/timeout_rate,eval/success_rate,eval/avg_steps,time/env_sps,wall_s\n";
 
@@ -375,6 +383,21 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }),
         cmd.as_bytes(),
     )?;
+    let report = train_run(&cfg, &dir, resume, "train")?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}
+
+/// Train (or, with `resume`, continue from the latest checkpoint in `dir`) the run `cfg`
+/// describes, writing the run directory; returns the report also written to `eval.json` (whose
+/// greedy evaluation is skipped when `train.final_eval_episodes` is 0). `label` prefixes the
+/// progress display.
+pub fn train_run(
+    cfg: &RunConfig,
+    dir: &Path,
+    resume: bool,
+    label: &str,
+) -> Result<serde_json::Value> {
     let t = cfg.train.clone();
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
     let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg.dqn.clone(), t.seed);
@@ -414,11 +437,24 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
         t.curriculum.len().checked_sub(1)
     };
+    // The ε schedule of stage k: restarted at the latest restarting stage up to k.
+    let schedule = |dqn: &mut Dqn, k: usize| {
+        let mut origin = 0;
+        let mut span = t.steps;
+        for (j, s) in t.curriculum[..=k].iter().enumerate() {
+            if s.restart_exploration {
+                origin = t.curriculum[..j].iter().map(|s| s.steps).sum();
+                span = s.steps;
+            }
+        }
+        dqn.set_exploration_schedule(origin, span);
+    };
     let mut stage = None;
     if let Some(now) = stage_at(dqn.env_steps()) {
         for s in &t.curriculum[..=now] {
             env.set_car_range(s.min_cars, s.max_cars)?;
         }
+        schedule(&mut dqn, now);
         stage = Some(now);
     }
     let log_every = (t.steps / 200).max(1000);
@@ -434,7 +470,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         Vec::new(),
         (dqn.env_steps(), *outcomes.lock().unwrap(), 0.0f64),
     );
-    let progress = Progress::new("train", t.steps as usize, false);
+    let progress = Progress::new(label, t.steps as usize, false);
     let start = Instant::now();
     while dqn.env_steps() < t.steps {
         let now = stage_at(dqn.env_steps());
@@ -445,6 +481,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
             if !s.keep_replay {
                 dqn.clear_replay();
             }
+            schedule(&mut dqn, k);
             eprintln!(
                 "curriculum stage {k} at {} env steps: {}-{} cars",
                 dqn.env_steps(),
@@ -462,7 +499,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         if p.env_steps >= next_eval {
             next_eval += t.eval_every;
             // Greedy evaluation on seeds apart from training; the best weights are kept.
-            let s = evaluate(&cfg, &dqn, t.eval_episodes, t.seed + 2_000_000)?;
+            let s = evaluate(cfg, &dqn, t.eval_episodes, t.seed + 2_000_000)?;
             eval_cols = Some(format!(
                 "{},{},{},{}",
                 s.collision_pct / 100.0,
@@ -508,26 +545,35 @@ pub fn run(a: TrainArgs) -> Result<()> {
             next_ckpt += t.checkpoint_every;
             state.progress = p.clone();
             write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
-            save_checkpoint(&dir, &dqn, &env, &state, t.checkpoint_replay)?;
+            save_checkpoint(dir, &dqn, &env, &state, t.checkpoint_replay)?;
         }
     }
     progress.finish();
     let train_s = start.elapsed().as_secs_f64();
     state.progress = trainer.progress.clone();
     write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
-    save_checkpoint(&dir, &dqn, &env, &state, t.checkpoint_replay)?;
+    save_checkpoint(dir, &dqn, &env, &state, t.checkpoint_replay)?;
     if let Some(best) = &state.best_params {
         // The reference restores the best-evaluated weights at the end (spec 9.2).
         dqn.online.params.clone_from(best);
     }
-    let policy_path = dir.join("policy.safetensors");
+    let policy_path = dir.join(POLICY_FILE);
     write_atomic(&policy_path, &dqn.online.to_safetensors())?;
     eprintln!(
         "trained to {} env steps in {train_s:.1} s this session; policy in {}",
         dqn.env_steps(),
         policy_path.display()
     );
-    let s = evaluate(&cfg, &dqn, t.final_eval_episodes, t.seed + 1_000_000)?;
+    let s = if t.final_eval_episodes > 0 {
+        Some(evaluate(
+            cfg,
+            &dqn,
+            t.final_eval_episodes,
+            t.seed + 1_000_000,
+        )?)
+    } else {
+        None
+    };
     let report = serde_json::json!({
         "scenario": coopmerge::config::SCENARIO_ID, "algo": t.algo, "obs": t.obs, "env_steps": dqn.env_steps(),
         "train_seconds_this_session": train_s, "eval_seed": t.seed + 1_000_000, "best_eval_return": state.best_return, "eval": s,
@@ -536,6 +582,5 @@ pub fn run(a: TrainArgs) -> Result<()> {
         &dir.join("eval.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
-    println!("{}", serde_json::to_string(&report)?);
-    Ok(())
+    Ok(report)
 }

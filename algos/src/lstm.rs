@@ -1,0 +1,567 @@
+//! The native recurrent Q-network of the reference's `--recurrent` mode (spec 9.1):
+//! LSTM(15 -> 64) -> Dense(64 -> 32, ReLU) -> Dense(32 -> 7), as Flux builds it: Glorot-uniform
+//! weights, zero biases but the forget gate's, which is 1; gates in the order input, forget,
+//! cell, output. Batched forward over a time-major sequence, backpropagation through time, Adam
+//! (the MLP head is a `QNet`). Every buffer lives in the network or its workspace, so an update
+//! allocates nothing once the workspace has grown to the batch.
+
+use crate::qnet::{QNet, Workspace as HeadWorkspace};
+use faer::{Accum, MatMut, MatRef, Par};
+use rand::RngExt;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// Shapes of the recurrent network.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecurrentShape {
+    pub inputs: usize,
+    /// LSTM width
+    pub hidden: usize,
+    /// widths of the ReLU layers of the head
+    pub dense: Vec<usize>,
+    pub outputs: usize,
+}
+
+impl Default for RecurrentShape {
+    fn default() -> Self {
+        RecurrentShape {
+            inputs: 15,
+            hidden: 64,
+            dense: vec![32],
+            outputs: 7,
+        }
+    }
+}
+
+/// LSTM parameters, flat: W_x [inputs x 4H] (input-major), W_h [H x 4H], b [4H], then the head.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecurrentQNet {
+    pub shape: RecurrentShape,
+    /// W_x, W_h and b of the LSTM
+    pub lstm: Vec<f32>,
+    pub head: QNet,
+}
+
+#[inline]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+fn matmul(out: MatMut<'_, f32>, accum: Accum, a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
+    faer::linalg::matmul::matmul(out, accum, a, b, 1.0f32, Par::Seq);
+}
+
+impl RecurrentQNet {
+    pub fn new(shape: &RecurrentShape, rng: &mut Xoshiro256PlusPlus) -> Self {
+        let (i, h) = (shape.inputs, shape.hidden);
+        assert!(
+            i > 0 && h > 0 && shape.outputs > 0,
+            "positive widths needed"
+        );
+        // Flux's LSTMCell: each of W_x (4H x in) and W_h (4H x H) Glorot-uniform as a whole.
+        let ax = (6.0 / (i + 4 * h) as f32).sqrt();
+        let ah = (6.0 / (h + 4 * h) as f32).sqrt();
+        let mut lstm: Vec<f32> = (0..i * 4 * h).map(|_| rng.random_range(-ax..ax)).collect();
+        lstm.extend((0..h * 4 * h).map(|_| rng.random_range(-ah..ah)));
+        lstm.extend((0..4 * h).map(|k| if (h..2 * h).contains(&k) { 1.0 } else { 0.0 }));
+        let mut sizes = vec![h];
+        sizes.extend(&shape.dense);
+        sizes.push(shape.outputs);
+        RecurrentQNet {
+            shape: shape.clone(),
+            lstm,
+            head: QNet::new(&sizes, rng),
+        }
+    }
+
+    /// A network from explicit LSTM and head parameters.
+    pub fn from_params(shape: &RecurrentShape, lstm: Vec<f32>, head: Vec<f32>) -> Option<Self> {
+        let (i, h) = (shape.inputs, shape.hidden);
+        let mut sizes = vec![h];
+        sizes.extend(&shape.dense);
+        sizes.push(shape.outputs);
+        (lstm.len() == (i + h + 1) * 4 * h).then_some(())?;
+        Some(RecurrentQNet {
+            shape: shape.clone(),
+            lstm,
+            head: QNet::from_params(&sizes, head)?,
+        })
+    }
+
+    pub fn n_params(&self) -> usize {
+        self.lstm.len() + self.head.params.len()
+    }
+
+    fn split(&self) -> (&[f32], &[f32], &[f32]) {
+        let (i, h) = (self.shape.inputs, self.shape.hidden);
+        let (wx, rest) = self.lstm.split_at(i * 4 * h);
+        let (wh, b) = rest.split_at(h * 4 * h);
+        (wx, wh, b)
+    }
+
+    /// Unroll over `t` steps of a batch of `b` sequences: `x` is time-major [t x b x inputs],
+    /// the initial state `h0`, `c0` [b x H]. Q-values go to `ws.q()` [t x b x outputs] and the
+    /// final state to `ws.state(t)`.
+    pub fn forward(
+        &self,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        h0: &[f32],
+        c0: &[f32],
+        ws: &mut Workspace,
+    ) {
+        self.unroll(x, t, b, h0, c0, None, ws);
+    }
+
+    /// Warm the state over a burn-in prefix without the head: row r's sequence begins at step
+    /// `starts[r]` (earlier steps are padding, during which its state stays `h0`, `c0`). The
+    /// final state goes to `ws.state(t)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn warm(
+        &self,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        starts: &[usize],
+        h0: &[f32],
+        c0: &[f32],
+        ws: &mut Workspace,
+    ) {
+        self.unroll(x, t, b, h0, c0, Some(starts), ws);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn unroll(
+        &self,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        h0: &[f32],
+        c0: &[f32],
+        starts: Option<&[usize]>,
+        ws: &mut Workspace,
+    ) {
+        let (ni, h) = (self.shape.inputs, self.shape.hidden);
+        let g4 = 4 * h;
+        ws.ensure(&self.shape, t, b);
+        let (wx, wh, bias) = self.split();
+        ws.x[..t * b * ni].copy_from_slice(&x[..t * b * ni]);
+        ws.h[..b * h].copy_from_slice(&h0[..b * h]);
+        ws.c[..b * h].copy_from_slice(&c0[..b * h]);
+        // The input part of every gate for all steps at once: Z = X·W_x.
+        matmul(
+            MatMut::from_row_major_slice_mut(&mut ws.gates[..t * b * g4], t * b, g4),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni),
+            MatRef::from_row_major_slice(wx, ni, g4),
+        );
+        for s in 0..t {
+            let (hprev, hnext) = ws.h[s * b * h..(s + 2) * b * h].split_at_mut(b * h);
+            let z = &mut ws.gates[s * b * g4..(s + 1) * b * g4];
+            matmul(
+                MatMut::from_row_major_slice_mut(z, b, g4),
+                Accum::Add,
+                MatRef::from_row_major_slice(hprev, b, h),
+                MatRef::from_row_major_slice(wh, h, g4),
+            );
+            let (cprev, cnext) = ws.c[s * b * h..(s + 2) * b * h].split_at_mut(b * h);
+            let tc = &mut ws.tanh_c[s * b * h..(s + 1) * b * h];
+            for r in 0..b {
+                let zr = &mut z[r * g4..(r + 1) * g4];
+                for (k, zk) in zr.iter_mut().enumerate() {
+                    let v = *zk + bias[k];
+                    *zk = if (2 * h..3 * h).contains(&k) {
+                        v.tanh()
+                    } else {
+                        sigmoid(v)
+                    };
+                }
+                for j in 0..h {
+                    let (ig, fg, gg, og) = (zr[j], zr[h + j], zr[2 * h + j], zr[3 * h + j]);
+                    let c = fg * cprev[r * h + j] + ig * gg;
+                    cnext[r * h + j] = c;
+                    let th = c.tanh();
+                    tc[r * h + j] = th;
+                    hnext[r * h + j] = og * th;
+                }
+                if starts.is_some_and(|st| st[r] > s) {
+                    hnext[r * h..(r + 1) * h].copy_from_slice(&h0[r * h..(r + 1) * h]);
+                    cnext[r * h..(r + 1) * h].copy_from_slice(&c0[r * h..(r + 1) * h]);
+                }
+            }
+        }
+        if starts.is_none() {
+            self.head
+                .forward(&ws.h[b * h..(t + 1) * b * h], t * b, &mut ws.head);
+        }
+    }
+
+    /// Gradient of a loss whose derivative with respect to the Q-values of the last `forward`
+    /// is `d_q` [t x b x outputs], through time to the initial state (which gets no gradient).
+    /// `grad` has the layout of `lstm` followed by the head's parameters.
+    pub fn backward(&self, d_q: &[f32], ws: &mut Workspace, grad: &mut [f32]) {
+        let (t, b) = (ws.t, ws.b);
+        let (ni, h) = (self.shape.inputs, self.shape.hidden);
+        let g4 = 4 * h;
+        let (_, wh, _) = self.split();
+        let (glstm, ghead) = grad.split_at_mut(self.lstm.len());
+        self.head.backward_to_input(
+            &d_q[..t * b * self.shape.outputs],
+            t * b,
+            &mut ws.head,
+            ghead,
+            &mut ws.dh_out[..t * b * h],
+        );
+        ws.dh_next[..b * h].fill(0.0);
+        ws.dc_next[..b * h].fill(0.0);
+        for s in (0..t).rev() {
+            let z = &ws.gates[s * b * g4..(s + 1) * b * g4];
+            let tc = &ws.tanh_c[s * b * h..(s + 1) * b * h];
+            let cprev = &ws.c[s * b * h..(s + 1) * b * h];
+            let dz = &mut ws.dz[s * b * g4..(s + 1) * b * g4];
+            for r in 0..b {
+                let zr = &z[r * g4..(r + 1) * g4];
+                let dzr = &mut dz[r * g4..(r + 1) * g4];
+                for j in 0..h {
+                    let k = r * h + j;
+                    let (ig, fg, gg, og) = (zr[j], zr[h + j], zr[2 * h + j], zr[3 * h + j]);
+                    let dh = ws.dh_out[s * b * h + k] + ws.dh_next[k];
+                    let th = tc[k];
+                    let dc = dh * og * (1.0 - th * th) + ws.dc_next[k];
+                    dzr[j] = dc * gg * ig * (1.0 - ig);
+                    dzr[h + j] = dc * cprev[k] * fg * (1.0 - fg);
+                    dzr[2 * h + j] = dc * ig * (1.0 - gg * gg);
+                    dzr[3 * h + j] = dh * th * og * (1.0 - og);
+                    ws.dc_next[k] = dc * fg;
+                }
+            }
+            // dh_{s-1} = dZ_s·W_hᵀ
+            matmul(
+                MatMut::from_row_major_slice_mut(&mut ws.dh_next[..b * h], b, h),
+                Accum::Replace,
+                MatRef::from_row_major_slice(dz, b, g4),
+                MatRef::from_row_major_slice(wh, h, g4).transpose(),
+            );
+        }
+        let (gwx, rest) = glstm.split_at_mut(ni * g4);
+        let (gwh, gb) = rest.split_at_mut(h * g4);
+        let dz = &ws.dz[..t * b * g4];
+        // dW_x = Xᵀ·dZ, dW_h = H_prevᵀ·dZ over all steps at once, db = Σ dZ.
+        matmul(
+            MatMut::from_row_major_slice_mut(gwx, ni, g4),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni).transpose(),
+            MatRef::from_row_major_slice(dz, t * b, g4),
+        );
+        matmul(
+            MatMut::from_row_major_slice_mut(gwh, h, g4),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&ws.h[..t * b * h], t * b, h).transpose(),
+            MatRef::from_row_major_slice(dz, t * b, g4),
+        );
+        gb.fill(0.0);
+        for row in dz.chunks_exact(g4) {
+            for (g, &d) in gb.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+    }
+
+    /// The network as safetensors: `lstm.weight_ih` [4H, in], `lstm.weight_hh` [4H, H],
+    /// `lstm.bias` [4H] (PyTorch's layout and gate order i, f, g, o, one bias), then the head as
+    /// `l1.*`, `l2.*`, ... like the MLP.
+    pub fn to_safetensors(&self) -> Vec<u8> {
+        let (ni, h) = (self.shape.inputs, self.shape.hidden);
+        let g4 = 4 * h;
+        let (wx, wh, b) = self.split();
+        let torch = |w: &[f32], inp: usize| -> Vec<f32> {
+            (0..g4)
+                .flat_map(|o| (0..inp).map(move |i| w[i * g4 + o]))
+                .collect()
+        };
+        let mut tensors = crate::checkpoint::Tensors::new();
+        tensors.insert("lstm.weight_ih".into(), (vec![g4, ni], torch(wx, ni)));
+        tensors.insert("lstm.weight_hh".into(), (vec![g4, h], torch(wh, h)));
+        tensors.insert("lstm.bias".into(), (vec![g4], b.to_vec()));
+        for l in 0..self.head.n_layers() {
+            let (w, bias) = self.head.layer(l);
+            let (inp, out) = (self.head.sizes[l], self.head.sizes[l + 1]);
+            let wt: Vec<f32> = (0..out)
+                .flat_map(|o| (0..inp).map(move |i| w[i * out + o]))
+                .collect();
+            tensors.insert(format!("l{}.weight", l + 1), (vec![out, inp], wt));
+            tensors.insert(format!("l{}.bias", l + 1), (vec![out], bias.to_vec()));
+        }
+        crate::checkpoint::to_safetensors(&tensors)
+    }
+
+    /// Load the layout `to_safetensors` writes; the shapes come from the tensors.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Self, String> {
+        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+        let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>), String> {
+            let v = st.tensor(name).map_err(|_| format!("no tensor `{name}`"))?;
+            if v.dtype() != safetensors::Dtype::F32 {
+                return Err(format!("`{name}` is not float32"));
+            }
+            let data = v
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            Ok((v.shape().to_vec(), data))
+        };
+        let (sx, wx) = get("lstm.weight_ih")?;
+        let (sh, wh) = get("lstm.weight_hh")?;
+        let (sb, b) = get("lstm.bias")?;
+        if sx.len() != 2 || sh.len() != 2 || sx[0] % 4 != 0 {
+            return Err("lstm weights must be [4H, in] and [4H, H]".into());
+        }
+        let (g4, ni) = (sx[0], sx[1]);
+        let h = g4 / 4;
+        if sh != [g4, h] || sb != [g4] {
+            return Err(format!(
+                "lstm shapes {sx:?}, {sh:?}, {sb:?} do not fit together"
+            ));
+        }
+        let ours = |w: &[f32], inp: usize| -> Vec<f32> {
+            (0..inp)
+                .flat_map(|i| (0..g4).map(move |o| w[o * inp + i]))
+                .collect()
+        };
+        let mut lstm = ours(&wx, ni);
+        lstm.extend(ours(&wh, h));
+        lstm.extend(b);
+        let mut head = Vec::new();
+        let mut sizes = vec![h];
+        for l in 1.. {
+            let Ok((sw, w)) = get(&format!("l{l}.weight")) else {
+                break;
+            };
+            let (_, bias) = get(&format!("l{l}.bias"))?;
+            if sw.len() != 2 || sw[1] != *sizes.last().unwrap() || bias.len() != sw[0] {
+                return Err(format!("layer l{l}: shape {sw:?} does not follow"));
+            }
+            let (out, inp) = (sw[0], sw[1]);
+            let w = &w;
+            head.extend((0..inp).flat_map(|i| (0..out).map(move |o| w[o * inp + i])));
+            head.extend(bias);
+            sizes.push(out);
+        }
+        if sizes.len() < 2 {
+            return Err("no head layers l1.*".into());
+        }
+        let shape = RecurrentShape {
+            inputs: ni,
+            hidden: h,
+            dense: sizes[1..sizes.len() - 1].to_vec(),
+            outputs: *sizes.last().unwrap(),
+        };
+        RecurrentQNet::from_params(&shape, lstm, head).ok_or_else(|| "inconsistent sizes".into())
+    }
+
+    /// Does this safetensors file hold a recurrent network?
+    pub fn is_recurrent(bytes: &[u8]) -> bool {
+        safetensors::SafeTensors::deserialize(bytes)
+            .map(|st| st.tensor("lstm.weight_ih").is_ok())
+            .unwrap_or(false)
+    }
+}
+
+/// Activations of an unroll, reused across calls.
+#[derive(Debug, Clone, Default)]
+pub struct Workspace {
+    t: usize,
+    b: usize,
+    cap: (usize, usize),
+    x: Vec<f32>,
+    /// post-activation gates per step [t x b x 4H]
+    gates: Vec<f32>,
+    /// states h_0..h_t and c_0..c_t [(t + 1) x b x H]
+    h: Vec<f32>,
+    c: Vec<f32>,
+    tanh_c: Vec<f32>,
+    dz: Vec<f32>,
+    dh_out: Vec<f32>,
+    dh_next: Vec<f32>,
+    dc_next: Vec<f32>,
+    head: HeadWorkspace,
+}
+
+impl Workspace {
+    fn ensure(&mut self, shape: &RecurrentShape, t: usize, b: usize) {
+        self.t = t;
+        self.b = b;
+        if self.cap.0 >= t && self.cap.1 >= b && self.x.len() >= t * b * shape.inputs {
+            return;
+        }
+        let (t, b) = (t.max(self.cap.0), b.max(self.cap.1));
+        let (ni, h) = (shape.inputs, shape.hidden);
+        self.cap = (t, b);
+        self.x = vec![0.0; t * b * ni];
+        self.gates = vec![0.0; t * b * 4 * h];
+        self.h = vec![0.0; (t + 1) * b * h];
+        self.c = vec![0.0; (t + 1) * b * h];
+        self.tanh_c = vec![0.0; t * b * h];
+        self.dz = vec![0.0; t * b * 4 * h];
+        self.dh_out = vec![0.0; t * b * h];
+        self.dh_next = vec![0.0; b * h];
+        self.dc_next = vec![0.0; b * h];
+    }
+
+    /// Q-values of the last forward, [t x b x outputs].
+    pub fn q(&self) -> &[f32] {
+        self.head.output(self.t * self.b)
+    }
+
+    /// (h, c) [b x H] after step `s` of the last forward (`s` = 0: the initial state).
+    pub fn state(&self, s: usize, hidden: usize) -> (&[f32], &[f32]) {
+        let n = self.b * hidden;
+        (&self.h[s * n..(s + 1) * n], &self.c[s * n..(s + 1) * n])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qnet::huber;
+    use rand::SeedableRng;
+
+    fn small() -> (RecurrentQNet, Xoshiro256PlusPlus) {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let shape = RecurrentShape {
+            inputs: 3,
+            hidden: 5,
+            dense: vec![4],
+            outputs: 2,
+        };
+        let mut net = RecurrentQNet::new(&shape, &mut rng);
+        // Non-trivial biases, so every gate's path is exercised.
+        for v in net.lstm.iter_mut().rev().take(20) {
+            *v += rng.random_range(-0.5..0.5);
+        }
+        (net, rng)
+    }
+
+    fn loss(net: &RecurrentQNet, x: &[f32], t: usize, b: usize, target: &[f32]) -> f32 {
+        let mut ws = Workspace::default();
+        let h = net.shape.hidden;
+        let s0 = vec![0.1; b * h];
+        net.forward(x, t, b, &s0, &s0, &mut ws);
+        ws.q().iter().zip(target).map(|(q, y)| huber(q - y).0).sum()
+    }
+
+    #[test]
+    fn bptt_gradients_match_finite_differences() {
+        let (net, mut rng) = small();
+        let (t, b) = (6, 3);
+        let x: Vec<f32> = (0..t * b * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let target: Vec<f32> = (0..t * b * 2)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut ws = Workspace::default();
+        let s0 = vec![0.1; b * 5];
+        net.forward(&x, t, b, &s0, &s0, &mut ws);
+        let d_q: Vec<f32> = ws
+            .q()
+            .iter()
+            .zip(&target)
+            .map(|(q, y)| huber(q - y).1)
+            .collect();
+        let mut grad = vec![0.0; net.n_params()];
+        net.backward(&d_q, &mut ws, &mut grad);
+        let h = 1e-3f32;
+        let n_lstm = net.lstm.len();
+        let mut checked = 0;
+        for k in 0..net.n_params() {
+            let mut p = net.clone();
+            let bump = |p: &mut RecurrentQNet, d: f32| {
+                if k < n_lstm {
+                    p.lstm[k] += d
+                } else {
+                    p.head.params[k - n_lstm] += d
+                }
+            };
+            bump(&mut p, h);
+            let up = loss(&p, &x, t, b, &target);
+            bump(&mut p, -2.0 * h);
+            let down = loss(&p, &x, t, b, &target);
+            let fd = (up - down) / (2.0 * h);
+            assert!(
+                (fd - grad[k]).abs() <= 2e-2 * (1.0 + fd.abs()),
+                "param {k}: finite difference {fd} vs backprop {}",
+                grad[k]
+            );
+            checked += 1;
+        }
+        assert_eq!(checked, net.n_params());
+    }
+
+    #[test]
+    fn forget_bias_is_one_and_the_rest_glorot() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let net = RecurrentQNet::new(&RecurrentShape::default(), &mut rng);
+        let (wx, _, b) = net.split();
+        assert_eq!(wx.len(), 15 * 256);
+        assert!(b[..64].iter().all(|&v| v == 0.0));
+        assert!(b[64..128].iter().all(|&v| v == 1.0));
+        assert!(b[128..].iter().all(|&v| v == 0.0));
+        assert_eq!(net.head.sizes, vec![64, 32, 7]);
+    }
+
+    #[test]
+    fn one_long_unroll_equals_steps_carried_by_hand() {
+        let (net, mut rng) = small();
+        let (t, b) = (5, 2);
+        let x: Vec<f32> = (0..t * b * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut ws = Workspace::default();
+        let zero = vec![0.0; b * 5];
+        net.forward(&x, t, b, &zero, &zero, &mut ws);
+        let whole = ws.q().to_vec();
+        let (mut h, mut c) = (zero.clone(), zero.clone());
+        let mut ws1 = Workspace::default();
+        for s in 0..t {
+            net.forward(&x[s * b * 3..(s + 1) * b * 3], 1, b, &h, &c, &mut ws1);
+            assert_eq!(ws1.q(), &whole[s * b * 2..(s + 1) * b * 2]);
+            let (hn, cn) = ws1.state(1, 5);
+            (h, c) = (hn.to_vec(), cn.to_vec());
+        }
+    }
+
+    #[test]
+    fn warm_up_with_padding_equals_the_unpadded_sequence() {
+        let (net, mut rng) = small();
+        let (t, b) = (6, 2);
+        let x: Vec<f32> = (0..t * b * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let s0: Vec<f32> = (0..b * 5).map(|k| k as f32 * 0.05).collect();
+        let mut ws = Workspace::default();
+        // Row 1 starts at step 2: the same as unrolling its steps 2..6 alone.
+        net.warm(&x, t, b, &[0, 2], &s0, &s0, &mut ws);
+        let (hw, cw) = ws.state(t, 5);
+        let (hw, cw) = (hw[5..].to_vec(), cw[5..].to_vec());
+        let alone: Vec<f32> = (2..t)
+            .flat_map(|s| x[(s * b + 1) * 3..(s * b + 2) * 3].to_vec())
+            .collect();
+        let mut ws1 = Workspace::default();
+        net.forward(&alone, t - 2, 1, &s0[5..], &s0[5..], &mut ws1);
+        let (h1, c1) = ws1.state(t - 2, 5);
+        // Equal up to the rounding of a batch-of-1 versus batch-of-2 product.
+        for (a, b) in h1.iter().chain(c1).zip(hw.iter().chain(&cw)) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn safetensors_round_trip() {
+        let (net, _) = small();
+        let back = RecurrentQNet::from_safetensors(&net.to_safetensors()).unwrap();
+        assert_eq!(back, net);
+        assert!(RecurrentQNet::is_recurrent(&net.to_safetensors()));
+    }
+}

@@ -1,0 +1,519 @@
+//! Figures of the paper, drawn with plotters: the results bar plots (paper Fig. 4, spec 11.2),
+//! the time-space diagram of one episode with the ego's belief (paper Fig. 3), and top-down
+//! renders of a scene or an episode (spec 14.1: the ego highlighted, every other car coloured
+//! (1 - c)·red + c·green). Text uses the bundled DejaVu Sans, so no system font is needed.
+//! Every file is drawn to a temporary name beside its target and renamed into place.
+
+use anyhow::{Context, Result};
+use coopmerge::eval::Frame;
+use coopmerge::geometry::{
+    global_pose, orthogonal_projection, Lane, CAR_LENGTH, CAR_WIDTH, MAIN_LANE_LENGTH,
+    MERGE_LANE_LENGTH, ROAD_END,
+};
+use coopmerge::scenario::{Scenario, DT};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+const FONT: &str = "sans-serif";
+static FONT_BYTES: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES)
+            .unwrap_or_else(|_| panic!("the bundled DejaVu Sans is a valid font"))
+    });
+}
+
+/// Output format, from the file's extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Png,
+    Svg,
+    Gif,
+}
+
+impl Format {
+    pub fn of(path: &Path) -> Result<Self> {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("png") => Ok(Format::Png),
+            Some("svg") => Ok(Format::Svg),
+            Some("gif") => Ok(Format::Gif),
+            _ => anyhow::bail!(
+                "{}: the output must end in .png, .svg or .gif",
+                path.display()
+            ),
+        }
+    }
+}
+
+/// Draw into a temporary file with the target's extension (the encoders go by it), then rename.
+fn atomically(path: &Path, draw: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .with_context(|| format!("{}: not a file name", path.display()))?;
+    let tmp = path.with_file_name(format!(".partial-{name}"));
+    draw(&tmp).with_context(|| format!("drawing {}", path.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// A still figure, drawable on any plotters backend.
+trait Still {
+    fn size(&self) -> (u32, u32);
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static;
+}
+
+/// Draw a still figure as PNG or SVG (by the extension).
+fn still(path: &Path, fig: &impl Still) -> Result<()> {
+    register_font();
+    match Format::of(path)? {
+        Format::Png => atomically(path, |tmp| {
+            let root = BitMapBackend::new(tmp, fig.size()).into_drawing_area();
+            root.fill(&WHITE)?;
+            fig.draw(&root)?;
+            root.present()?;
+            Ok(())
+        }),
+        Format::Svg => atomically(path, |tmp| {
+            let root = SVGBackend::new(tmp, fig.size()).into_drawing_area();
+            root.fill(&WHITE)?;
+            fig.draw(&root)?;
+            root.present()?;
+            Ok(())
+        }),
+        Format::Gif => anyhow::bail!("{}: this figure is a still (png or svg)", path.display()),
+    }
+}
+
+/// One bar of the results figure.
+pub struct Bar {
+    pub label: String,
+    pub value: f64,
+    pub ci95: [f64; 2],
+    /// the paper's value, marked beside the bar
+    pub paper: Option<f64>,
+}
+
+/// The paper's Fig. 4: three panels (collisions %, number of steps, time-out failures %), one
+/// bar per policy with its 95 % interval, the paper's value as a black diamond beside it.
+pub fn barplots(panels: &[(&str, Vec<Bar>)], path: &Path) -> Result<()> {
+    still(path, &Bars(panels))
+}
+
+struct Bars<'a>(&'a [(&'a str, Vec<Bar>)]);
+
+impl Still for Bars<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1500, 560)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let panels = self.0;
+        // Long policy names do not fit under narrow bars: one legend strip names the colours.
+        let (plots, legend) = root.split_vertically(root.dim_in_pixel().1 - 70);
+        let areas = plots.split_evenly((1, panels.len()));
+        for (area, (title, bars)) in areas.iter().zip(panels) {
+            let n = bars.len();
+            let top = bars
+                .iter()
+                .flat_map(|b| [b.value, b.ci95[1], b.paper.unwrap_or(0.0)])
+                .filter(|v| v.is_finite())
+                .fold(1.0f64, f64::max)
+                * 1.12;
+            let mut chart = ChartBuilder::on(area)
+                .caption(*title, (FONT, 22))
+                .margin(12)
+                .x_label_area_size(10)
+                .y_label_area_size(48)
+                .build_cartesian_2d(-0.6f64..(n as f64 - 0.4), 0f64..top)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .disable_x_axis()
+                .y_label_style((FONT, 13))
+                .draw()?;
+            chart.draw_series(bars.iter().enumerate().map(|(i, b)| {
+                let x = i as f64;
+                Rectangle::new(
+                    [(x - 0.32, 0.0), (x + 0.18, b.value.max(0.0))],
+                    palette(i).filled(),
+                )
+            }))?;
+            chart.draw_series(
+                bars.iter()
+                    .enumerate()
+                    .filter(|(_, b)| b.ci95.iter().all(|v| v.is_finite()))
+                    .map(|(i, b)| {
+                        ErrorBar::new_vertical(
+                            i as f64 - 0.07,
+                            b.ci95[0].max(0.0),
+                            b.value,
+                            b.ci95[1].min(top),
+                            BLACK.stroke_width(2),
+                            10,
+                        )
+                    }),
+            )?;
+            chart.draw_series(bars.iter().enumerate().filter_map(|(i, b)| {
+                b.paper
+                    .map(|p| EmptyElement::at((i as f64 + 0.3, p)) + diamond(6, BLACK.filled()))
+            }))?;
+        }
+        let bars = &panels.first().map(|p| &p.1[..]).unwrap_or(&[]);
+        let (w, _) = legend.dim_in_pixel();
+        let slots = bars.len() + 2;
+        let step = (w as i32 - 40) / slots as i32;
+        let font = (FONT, 15).into_font();
+        for (i, b) in bars.iter().enumerate() {
+            let x = 20 + step * i as i32;
+            legend.draw(&Rectangle::new(
+                [(x, 25), (x + 18, 43)],
+                palette(i).filled(),
+            ))?;
+            legend.draw(&Text::new(b.label.clone(), (x + 24, 27), font.clone()))?;
+        }
+        let x = 20 + step * bars.len() as i32;
+        legend.draw(&(EmptyElement::at((x + 9, 34)) + diamond(6, BLACK.filled())))?;
+        legend.draw(&Text::new("paper", (x + 24, 27), font.clone()))?;
+        let x = x + step;
+        legend.draw(&PathElement::new(
+            [(x + 9, 24), (x + 9, 44)],
+            BLACK.stroke_width(2),
+        ))?;
+        legend.draw(&Text::new("95 % interval", (x + 18, 27), font))?;
+        Ok(())
+    }
+}
+
+fn diamond(r: i32, style: ShapeStyle) -> Polygon<(i32, i32)> {
+    Polygon::new(vec![(0, -r), (r, 0), (0, r), (-r, 0)], style)
+}
+
+/// Seven distinguishable bar colours (planners blue-grey, learners orange-red).
+fn palette(i: usize) -> RGBColor {
+    const P: [RGBColor; 7] = [
+        RGBColor(52, 101, 164),
+        RGBColor(114, 159, 207),
+        RGBColor(32, 74, 135),
+        RGBColor(136, 138, 133),
+        RGBColor(245, 121, 0),
+        RGBColor(204, 0, 0),
+        RGBColor(78, 154, 6),
+    ];
+    P[i % P.len()]
+}
+
+/// Colour of a car with cooperation level c (spec 14.1): (1 - c)·red + c·green.
+pub fn cooperation_colour(c: f64) -> RGBColor {
+    let c = c.clamp(0.0, 1.0);
+    RGBColor(
+        ((1.0 - c) * 220.0) as u8,
+        (c * 170.0 + (1.0 - c) * 20.0) as u8,
+        20,
+    )
+}
+
+const EGO_COLOUR: RGBColor = RGBColor(0, 144, 188);
+
+/// The paper's Fig. 3: position along the main lane against time, one line per car coloured by
+/// its cooperation level, the ego thick and blue (its ramp position projected orthogonally onto
+/// the main lane, spec 1.2), the merge point dashed; below, the ego's belief in the cooperation of
+/// each car it observed (lines in the car's true colour).
+pub fn trajectory(frames: &[Frame], dt: f64, title: &str, path: &Path) -> Result<()> {
+    anyhow::ensure!(!frames.is_empty(), "no frames to draw");
+    still(path, &Trajectory { frames, dt, title })
+}
+
+struct Trajectory<'a> {
+    frames: &'a [Frame],
+    dt: f64,
+    title: &'a str,
+}
+
+impl Still for Trajectory<'_> {
+    fn size(&self) -> (u32, u32) {
+        let belief = self.frames.iter().any(|f| f.belief.is_some());
+        (1000, if belief { 800 } else { 540 })
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let (frames, dt, title) = (self.frames, self.dt, self.title);
+        let t_end = ((frames.len().max(2) - 1) as f64 * dt).max(dt);
+        let has_belief = frames.iter().any(|f| f.belief.is_some());
+        let (upper, lower) = if has_belief {
+            root.split_vertically(520)
+        } else {
+            root.split_vertically(root.dim_in_pixel().1)
+        };
+        let mut chart = ChartBuilder::on(&upper)
+            .caption(title, (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..t_end, 0f64..ROAD_END)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("position along the main lane (m)")
+            .label_style((FONT, 14))
+            .draw()?;
+        let n = frames[0].scenario.n_cars();
+        for k in 0..n {
+            let colour = cooperation_colour(frames[0].scenario.cooperation[k]);
+            // One segment between wrap-arounds, so the ring does not draw a line back.
+            let mut seg: Vec<(f64, f64)> = Vec::new();
+            for (i, f) in frames.iter().enumerate() {
+                let s = f.scenario.car_s()[k];
+                if seg.last().is_some_and(|&(_, prev)| s < prev - 50.0) {
+                    chart.draw_series(LineSeries::new(seg.drain(..), colour.stroke_width(2)))?;
+                }
+                seg.push((i as f64 * dt, s));
+            }
+            chart.draw_series(LineSeries::new(seg, colour.stroke_width(2)))?;
+        }
+        chart.draw_series(DashedLineSeries::new(
+            [(0.0, MAIN_LANE_LENGTH), (t_end, MAIN_LANE_LENGTH)],
+            8,
+            6,
+            BLACK.stroke_width(1),
+        ))?;
+        chart.draw_series(std::iter::once(Text::new(
+            "merge point",
+            (0.02 * t_end, MAIN_LANE_LENGTH + 2.0),
+            (FONT, 14),
+        )))?;
+        let ego: Vec<(f64, f64)> = frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let e = f.scenario.ego;
+                (i as f64 * dt, orthogonal_projection(e.lane, e.s))
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(ego, EGO_COLOUR.stroke_width(5)))?
+            .label("ego")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], EGO_COLOUR.stroke_width(5)));
+        chart
+            .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+            .label("car, c = 1")
+            .legend(|(x, y)| {
+                PathElement::new(
+                    [(x, y), (x + 20, y)],
+                    cooperation_colour(1.0).stroke_width(2),
+                )
+            });
+        chart
+            .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+            .label("car, c = 0")
+            .legend(|(x, y)| {
+                PathElement::new(
+                    [(x, y), (x + 20, y)],
+                    cooperation_colour(0.0).stroke_width(2),
+                )
+            });
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()?;
+        if has_belief {
+            let mut chart = ChartBuilder::on(&lower)
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0f64..t_end, 0f64..1f64)?;
+            chart
+                .configure_mesh()
+                .x_desc("time (s)")
+                .y_desc("belief Pr(c = 1)")
+                .label_style((FONT, 14))
+                .draw()?;
+            for k in 0..n {
+                let line: Vec<(f64, f64)> = frames
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, f)| Some((i as f64 * dt, *f.belief.as_ref()?.get(k)?)))
+                    .collect();
+                // Cars the ego never learned about stay at the prior: leave them out.
+                if line.iter().all(|&(_, b)| (b - line[0].1).abs() < 1e-9) {
+                    continue;
+                }
+                let colour = cooperation_colour(frames[0].scenario.cooperation[k]);
+                chart.draw_series(LineSeries::new(line, colour.stroke_width(2)))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// World window of the top-down view, m (global frame of spec 1.2: merge point at the origin).
+const VIEW_X: (f64, f64) = (-102.0, 52.0);
+const VIEW_Y: (f64, f64) = (-24.0, 6.0);
+const PX_PER_M: f64 = 7.0;
+
+fn view_size() -> (u32, u32) {
+    (
+        ((VIEW_X.1 - VIEW_X.0) * PX_PER_M) as u32,
+        ((VIEW_Y.1 - VIEW_Y.0) * PX_PER_M) as u32 + 30,
+    )
+}
+
+/// The corners of a vehicle's footprint at a global pose.
+fn footprint(x: f64, y: f64, heading: f64) -> Vec<(f64, f64)> {
+    let (c, s) = (heading.cos(), heading.sin());
+    let (hl, hw) = (CAR_LENGTH / 2.0, CAR_WIDTH / 2.0);
+    [(hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw)]
+        .iter()
+        .map(|&(dx, dy)| (x + c * dx - s * dy, y + s * dx + c * dy))
+        .collect()
+}
+
+/// One top-down frame: road, ramp, cars coloured by cooperation, the ego, the belief above each
+/// car when given, and a caption.
+fn draw_scene<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    sc: &Scenario,
+    belief: Option<&[f64]>,
+    caption: &str,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&RGBColor(30, 30, 30))?;
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, (FONT, 16).into_font().color(&WHITE))
+        .build_cartesian_2d(VIEW_X.0..VIEW_X.1, VIEW_Y.0..VIEW_Y.1)?;
+    let lane_px = (3.0 * PX_PER_M) as u32;
+    let asphalt = RGBColor(110, 110, 110);
+    let main: Vec<(f64, f64)> = [0.0, ROAD_END]
+        .iter()
+        .map(|&s| {
+            let (x, y, _) = global_pose(Lane::Main, s);
+            (x, y)
+        })
+        .collect();
+    let ramp: Vec<(f64, f64)> = [0.0, MERGE_LANE_LENGTH]
+        .iter()
+        .map(|&s| {
+            let (x, y, _) = global_pose(Lane::Merge, s);
+            (x, y)
+        })
+        .collect();
+    chart.draw_series(LineSeries::new(ramp, asphalt.stroke_width(lane_px)))?;
+    chart.draw_series(LineSeries::new(main, asphalt.stroke_width(lane_px)))?;
+    chart.draw_series(std::iter::once(Circle::new(
+        (0.0, 0.0),
+        3,
+        RGBColor(220, 40, 40).filled(),
+    )))?;
+    for k in 0..sc.n_cars() {
+        let (x, y, h) = global_pose(Lane::Main, sc.car_s()[k]);
+        chart.draw_series(std::iter::once(Polygon::new(
+            footprint(x, y, h),
+            cooperation_colour(sc.cooperation[k]).filled(),
+        )))?;
+        if let Some(b) = belief.and_then(|b| b.get(k)) {
+            chart.draw_series(std::iter::once(Text::new(
+                format!("{b:.2}"),
+                (x - 2.5, y + 4.0),
+                (FONT, 13).into_font().color(&WHITE),
+            )))?;
+        }
+    }
+    let (x, y, h) = global_pose(sc.ego.lane, sc.ego.s);
+    chart.draw_series(std::iter::once(Polygon::new(
+        footprint(x, y, h),
+        EGO_COLOUR.filled(),
+    )))?;
+    Ok(())
+}
+
+fn frame_caption(sc: &Scenario, dt: f64) -> String {
+    format!(
+        "t = {:.1} s   ego: {} lane, s = {:.1} m, v = {:.2} m/s, a = {:.1} m/s²",
+        sc.t as f64 * dt,
+        match sc.ego.lane {
+            Lane::Merge => "merge",
+            Lane::Main => "main",
+        },
+        sc.ego.s,
+        sc.ego.v,
+        sc.ego.a
+    )
+}
+
+/// A top-down picture of one scene (PNG or SVG).
+pub fn scene(sc: &Scenario, path: &Path) -> Result<()> {
+    still(
+        path,
+        &Top {
+            sc,
+            belief: None,
+            caption: frame_caption(sc, DT),
+        },
+    )
+}
+
+struct Top<'a> {
+    sc: &'a Scenario,
+    belief: Option<&'a [f64]>,
+    caption: String,
+}
+
+impl Still for Top<'_> {
+    fn size(&self) -> (u32, u32) {
+        view_size()
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_scene(root, self.sc, self.belief, &self.caption)
+    }
+}
+
+/// A top-down animation of an episode (GIF, 6 frames per second as the reference's make_gif),
+/// or its last frame as a still (PNG or SVG).
+pub fn episode(frames: &[Frame], path: &Path) -> Result<()> {
+    anyhow::ensure!(!frames.is_empty(), "no frames to draw");
+    register_font();
+    if Format::of(path)? != Format::Gif {
+        let last = frames.last().expect("not empty");
+        return still(
+            path,
+            &Top {
+                sc: &last.scenario,
+                belief: last.belief.as_deref(),
+                caption: frame_caption(&last.scenario, DT),
+            },
+        );
+    }
+    atomically(path, |tmp| {
+        let root = BitMapBackend::gif(tmp, view_size(), 1000 / 6)?.into_drawing_area();
+        for f in frames {
+            draw_scene(
+                &root,
+                &f.scenario,
+                f.belief.as_deref(),
+                &frame_caption(&f.scenario, DT),
+            )?;
+            root.present()?;
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,218 @@
+//! `coopmerge reproduce` and `coopmerge render` on a tiny budget: every output file, the seven
+//! rows beside the paper's numbers, resuming without redoing a stage, refusing a changed config
+//! or a bad key, and renders of a scene and of a run's episode.
+
+use std::path::Path;
+use std::process::Command;
+
+fn coopmerge(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
+        .args(args)
+        .output()
+        .expect("run coopmerge")
+}
+
+fn ok(args: &[&str]) -> std::process::Output {
+    let out = coopmerge(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A budget of seconds: 3000 training steps, 6 episodes, planners of 4 iterations.
+const TINY: [&str; 10] = [
+    "--set",
+    "quick.steps=3000",
+    "--set",
+    "quick.eval_episodes=6",
+    "--set",
+    "mcts.iterations=4",
+    "--set",
+    "mcts.depth=6",
+    "--set",
+    "train.checkpoint_every=1000",
+];
+
+fn reproduce(out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["reproduce", "--quick", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(&TINY);
+    args.extend_from_slice(extra);
+    coopmerge(&args)
+}
+
+#[test]
+fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    let first = reproduce(&out, &[]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    for f in [
+        "config.toml",
+        "command.txt",
+        "results.csv",
+        "results.json",
+        "results.md",
+        "barplots.png",
+        "barplots.svg",
+        "trajectory.png",
+        "trajectory.svg",
+        "episode.gif",
+        "train/belief-rl-seed0/policy.safetensors",
+        "eval/mcts-c0.5.json",
+        "eval/rl-seed0.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let png = std::fs::read(out.join("barplots.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    let gif = std::fs::read(out.join("episode.gif")).unwrap();
+    assert_eq!(&gif[..3], b"GIF");
+    let svg = std::fs::read_to_string(out.join("trajectory.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("merge point"));
+
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "mcts-fo",
+            "mcts-c0",
+            "mcts-c1",
+            "mcts-c0.5",
+            "rl-fo",
+            "rl",
+            "belief-rl"
+        ]
+    );
+    // spec 11.1, verbatim
+    assert_eq!(rows[0]["paper_avg_steps"], 58.57);
+    assert_eq!(rows[6]["paper_timeout_pct"], 3.7);
+    for r in rows {
+        assert_eq!(r["episodes"], 6);
+        let c = r["collision_pct"].as_f64().unwrap();
+        let ci = r["collision_pct_ci95"].as_array().unwrap();
+        assert!(ci[0].as_f64().unwrap() <= c && c <= ci[1].as_f64().unwrap());
+        let steps = r["avg_steps"].as_f64().unwrap();
+        assert!((1.0..=100.0).contains(&steps), "{steps}");
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 8);
+    assert!(csv.starts_with("policy,label,collision_pct,"));
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| Belief RL |") && md.contains("45.648"));
+    let table = String::from_utf8(first.stdout).unwrap();
+    assert!(table.contains("| MCTS (c=0.5) |"), "{table}");
+
+    // Again: every stage is found finished and the results are the same.
+    let again = reproduce(&out, &[]);
+    assert!(again.status.success());
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert_eq!(err.matches("finished earlier, kept").count(), 10, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("results.csv")).unwrap(),
+        csv
+    );
+
+    // Another config in the same directory is refused, not mixed in.
+    let other = reproduce(&out, &["--set", "reproduce.eval_seed=5"]);
+    assert!(!other.status.success());
+    assert!(String::from_utf8_lossy(&other.stderr).contains("another config"));
+
+    // More seeds extend the run: the first seed's stages are kept, the learned rows now give
+    // intervals across seeds.
+    let more = reproduce(&out, &["--seeds", "2"]);
+    assert!(
+        more.status.success(),
+        "{}",
+        String::from_utf8_lossy(&more.stderr)
+    );
+    let err = String::from_utf8_lossy(&more.stderr);
+    assert_eq!(err.matches("finished earlier, kept").count(), 10, "{err}");
+    assert!(out.join("train/rl-fo-seed1/policy.safetensors").is_file());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows[6]["interval"], "seeds");
+    assert_eq!(rows[6]["seeds"], serde_json::json!([0, 1]));
+    assert_eq!(rows[0]["interval"], "episodes");
+
+    // render --run draws an evaluation episode of the run.
+    let svg = dir.path().join("e.svg");
+    ok(&[
+        "render",
+        "--run",
+        out.to_str().unwrap(),
+        "--policy",
+        "rl",
+        "--episode",
+        "2",
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(std::fs::read_to_string(&svg)
+        .unwrap()
+        .contains("RL, evaluation episode 2"));
+}
+
+#[test]
+fn reproduce_rejects_bad_keys_and_values_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    for (set, needle) in [
+        ("reproduce.bogus=1", "bogus"),
+        ("reproduce.policies=[\"mcts-c2\"]", "mcts-c2"),
+        ("reproduce.seeds=0", "reproduce.seeds"),
+        ("scenario.min_cars=20", "min_cars"),
+    ] {
+        let o = reproduce(&out, &["--set", set]);
+        assert!(!o.status.success(), "{set} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(needle), "{set}: `{needle}` not in {err}");
+    }
+}
+
+#[test]
+fn render_draws_a_scene_as_png_svg_and_gif_and_refuses_other_formats() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("t3.json");
+    std::fs::write(
+        &scene,
+        r#"{"ego":{"lane":"merge","s":35.0,"v":5.0,"a":0.0}, "cars":[{"s":85.0,"v":4.9,"cooperation":1.0,"desired_speed":5.0},{"s":70.0,"v":5.0,"cooperation":0.0,"desired_speed":5.0}], "observe_cooperation":false}"#,
+    )
+    .unwrap();
+    let s = scene.to_str().unwrap();
+    for (name, magic) in [
+        ("a.png", &b"\x89PNG"[..]),
+        ("a.gif", b"GIF8"),
+        ("a.svg", b"<svg"),
+    ] {
+        let p = dir.path().join(name);
+        ok(&["render", "--scene", s, "--out", p.to_str().unwrap()]);
+        let bytes = std::fs::read(&p).unwrap();
+        assert!(
+            bytes.windows(magic.len()).take(64).any(|w| w == magic),
+            "{name}"
+        );
+    }
+    let out = coopmerge(&["render", "--scene", s, "--out", "x.jpg"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(".png, .svg or .gif"));
+    let out = coopmerge(&[
+        "render",
+        "--run",
+        dir.path().to_str().unwrap(),
+        "--out",
+        "x.png",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
+}
