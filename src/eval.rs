@@ -24,6 +24,9 @@ pub enum Policy {
     /// greedy in the Q-values of a feed-forward network over the (normalised, belief-encoded)
     /// observation; action = index of the first maximum + 1
     Network(std::sync::Arc<coopmerge_algos::mlp::Mlp>),
+    /// greedy in the Q-values of a recurrent network whose LSTM state starts at zero each
+    /// episode and advances with every decision (DRQN)
+    Recurrent(std::sync::Arc<coopmerge_algos::lstm::RecurrentQNet>),
     /// MCTS-DPW on the merge model under a driver assumption (spec 10)
     Planner {
         assumption: crate::plan::Assumption,
@@ -152,6 +155,17 @@ fn run_episode_observed(
     };
     let mut seen = [0u32; MAX_CARS];
     let mut filter = FilterStats::default();
+    let mut recurrent = match policy {
+        Policy::Recurrent(net) => {
+            let h = net.shape.hidden;
+            Some((
+                vec![0.0f32; h],
+                vec![0.0f32; h],
+                coopmerge_algos::lstm::Workspace::default(),
+            ))
+        }
+        _ => None,
+    };
     loop {
         let action = match policy {
             Policy::Baseline(BaselinePolicy::Keep) => KEEP,
@@ -166,6 +180,17 @@ fn run_episode_observed(
                 net.greedy(&x)
                     .expect("the network's input size was checked against 15") as u8
                     + 1
+            }
+            Policy::Recurrent(net) => {
+                let mut obs = [0.0f32; OBS_DIM];
+                sc.observe(cfg.observe_cooperation, &mut obs);
+                if let (Some(b), Some(bc)) = (&belief, &cfg.belief) {
+                    b.encode(&sc, bc.encoding, &mut obs);
+                }
+                let (h, c, ws) = recurrent.as_mut().expect("built above");
+                let mut a = [0u8];
+                coopmerge_algos::drqn::Drqn::greedy_step(net, &obs, 1, h, c, ws, &mut a);
+                a[0] + 1
             }
             Policy::Planner { assumption, .. } => {
                 let p = planner.as_mut().expect("built above");

@@ -225,6 +225,7 @@ fn every_subcommand_has_help() {
         vec!["train", "--help"],
         vec!["reproduce", "--help"],
         vec!["render", "--help"],
+        vec!["ablation", "--help"],
     ] {
         let out = coopmerge(&args);
         assert!(out.status.success());

@@ -1,8 +1,10 @@
 //! Criterion benchmarks of the learner kernels: one DQN update (batch 32, the default
 //! 15-64-32-7 network, prioritized replay), a greedy action for one observation, and the
-//! forward/backward passes alone.
+//! forward/backward passes alone; one DRQN update (B = 32 windows, hidden 64) at T = 8 and at the
+//! reference's T = 40.
 
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
+use coopmerge_algos::drqn::{Drqn, DrqnConfig};
 use coopmerge_algos::env::EnvBatch;
 use coopmerge_algos::learner::Learner;
 use coopmerge_algos::qnet::{QNet, Workspace};
@@ -112,5 +114,56 @@ fn passes(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, update, passes);
+/// A DRQN whose replay holds 400 random 50-step episodes and whose updates are all due.
+fn filled_drqn(trace_length: usize, threads: usize) -> Drqn {
+    // Learning starts with the bench's first step, so each iteration runs exactly one update.
+    let cfg = DrqnConfig {
+        buffer_size: 40_000,
+        train_start: 20_001,
+        train_freq: 1,
+        trace_length,
+        threads,
+        ..DrqnConfig::default()
+    };
+    let mut drqn = Drqn::new(15, 7, cfg, 0);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+    let mut out = EnvBatch::new(1, 15);
+    for k in 0..20_000 {
+        let obs: Vec<f32> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
+        out.obs
+            .iter_mut()
+            .for_each(|x| *x = rng.random_range(-1.0..1.0));
+        out.final_obs.copy_from_slice(&out.obs);
+        let end = k % 50 == 49;
+        out.reward[0] = if end { 1.0 } else { 0.0 };
+        out.terminated[0] = end;
+        out.has_final_obs[0] = end;
+        drqn.observe(&obs, &[rng.random_range(0..7)], &out);
+        drqn.update();
+    }
+    drqn
+}
+
+fn drqn_update(c: &mut Criterion) {
+    let mut g = c.benchmark_group("drqn");
+    g.measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_millis(500))
+        .sample_size(20);
+    g.throughput(Throughput::Elements(1));
+    for (t, threads) in [(8, 1), (40, 1), (8, 2), (40, 2)] {
+        let mut drqn = filled_drqn(t, threads);
+        let mut out = EnvBatch::new(1, 15);
+        out.obs.fill(0.1);
+        let obs = vec![0.1f32; 15];
+        g.bench_function(format!("update_b32_t{t}_h64_threads{threads}"), |b| {
+            b.iter(|| {
+                drqn.observe(&obs, &[3], &out);
+                black_box(drqn.update())
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, update, passes, drqn_update);
 criterion_main!(benches);

@@ -54,6 +54,9 @@ pub struct DrqnConfig {
     pub eps_fraction: f64,
     pub eps_end: f64,
     pub double_q: bool,
+    /// threads for an update: with 2, the online and target unrolls run side by side (the
+    /// result is the same for any value)
+    pub threads: usize,
 }
 
 impl Default for DrqnConfig {
@@ -74,6 +77,7 @@ impl Default for DrqnConfig {
             eps_fraction: 0.5,
             eps_end: 0.01,
             double_q: true,
+            threads: 1,
         }
     }
 }
@@ -224,7 +228,7 @@ impl Drqn {
     /// One gradient step on a batch of windows; the mean loss.
     fn train_batch(&mut self) -> f32 {
         let (b, t, k) = (self.cfg.batch_size, self.cfg.trace_length, self.cfg.burn_in);
-        let (h, na, d) = (self.hidden(), self.n_actions, self.obs_dim);
+        let (h, na) = (self.hidden(), self.n_actions);
         self.replay.sample(b, t, k, &mut self.rng, &mut self.batch);
         // Start state: zeros, or the stored (h, c) laid out as [b x H] twice.
         self.s0.clear();
@@ -262,12 +266,19 @@ impl Drqn {
             self.s_on.extend_from_slice(&self.s0);
             self.s_tg.extend_from_slice(&self.s0);
         }
-        let _ = d;
         let obs = &self.batch.obs[..(t + 1) * b * self.obs_dim];
         let (th, tc) = self.s_tg.split_at(b * h);
-        self.target.forward(obs, t + 1, b, th, tc, &mut self.ws_tg);
         let (oh, oc) = self.s_on.split_at(b * h);
-        self.online.forward(obs, t + 1, b, oh, oc, &mut self.ws_on);
+        let (online, target) = (&self.online, &self.target);
+        let (ws_on, ws_tg) = (&mut self.ws_on, &mut self.ws_tg);
+        let mut unroll_target = || target.forward(obs, t + 1, b, th, tc, ws_tg);
+        let mut unroll_online = || online.forward(obs, t + 1, b, oh, oc, ws_on);
+        if self.cfg.threads > 1 {
+            rayon::join(unroll_target, unroll_online);
+        } else {
+            unroll_target();
+            unroll_online();
+        }
         let (q_on, q_tg) = (self.ws_on.q(), self.ws_tg.q());
         self.d_q.clear();
         self.d_q.resize((t + 1) * b * na, 0.0);
@@ -696,6 +707,19 @@ mod tests {
         run(Some(2000), false);
         let resumed = run(None, true);
         assert_eq!(whole, resumed);
+    }
+
+    #[test]
+    fn the_update_does_not_depend_on_the_thread_count() {
+        let run = |threads: usize| {
+            let mut cfg = small(3000);
+            cfg.threads = threads;
+            let mut env = Cue::new(4, 3);
+            let mut l = Drqn::new(env.obs_dim(), env.n_actions(), cfg, 5);
+            train(&mut l, &mut env, 3000, 1, |_| {}).unwrap();
+            (l.online.lstm.clone(), l.online.head.params.clone())
+        };
+        assert_eq!(run(1), run(2));
     }
 
     #[test]

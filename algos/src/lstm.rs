@@ -9,6 +9,7 @@ use crate::qnet::{QNet, Workspace as HeadWorkspace};
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::RngExt;
 use rand_xoshiro::Xoshiro256PlusPlus;
+use wide::f32x8;
 
 /// Shapes of the recurrent network.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -42,9 +43,56 @@ pub struct RecurrentQNet {
     pub head: QNet,
 }
 
+/// e^x on 8 lanes for the gates: x clamped to [-87, 87], x = n·ln 2 + r, e^r by a degree-6
+/// Taylor polynomial (|r| <= ln 2 / 2: relative error below 2e-7), 2^n built in the exponent
+/// bits. Plain multiplies and adds (no fused ones), so the bits are the same on every x86 CPU.
 #[inline]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+fn exp8(x: f32x8) -> f32x8 {
+    let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::splat(87.0));
+    let n = (x * f32x8::splat(std::f32::consts::LOG2_E)).round();
+    let r = x - n * f32x8::splat(0.693_359_4) - n * f32x8::splat(-2.121_944_4e-4);
+    let mut p = f32x8::splat(1.0 / 720.0);
+    for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = p * r + f32x8::splat(c);
+    }
+    let bits = (n.round_int() + wide::i32x8::splat(127)) << 23;
+    p * wide::bytemuck::cast::<wide::i32x8, f32x8>(bits)
+}
+
+/// The logistic function on 8 lanes.
+#[inline]
+fn sigmoid8(x: f32x8) -> f32x8 {
+    f32x8::ONE / (f32x8::ONE + exp8(-x))
+}
+
+/// tanh on 8 lanes, as 2·σ(2x) − 1 (absolute error below 3e-7).
+#[inline]
+fn tanh8(x: f32x8) -> f32x8 {
+    f32x8::splat(2.0) * sigmoid8(x + x) - f32x8::ONE
+}
+
+/// `f` over `v` in blocks of 8 lanes; a short tail is padded, so every value goes through the
+/// same lane arithmetic wherever it sits (results do not depend on the widths).
+#[inline]
+fn map8(v: &mut [f32], f: impl Fn(f32x8) -> f32x8) {
+    let mut blocks = v.chunks_exact_mut(8);
+    for b in &mut blocks {
+        let x = f32x8::from(<[f32; 8]>::try_from(&*b).expect("8 lanes"));
+        b.copy_from_slice(&f(x).to_array());
+    }
+    let tail = blocks.into_remainder();
+    if !tail.is_empty() {
+        let mut pad = [0.0f32; 8];
+        pad[..tail.len()].copy_from_slice(tail);
+        let y = f(f32x8::from(pad)).to_array();
+        tail.copy_from_slice(&y[..tail.len()]);
+    }
+}
+
+/// The reference activation of one gate value (the lane arithmetic of `map8`, one value).
+pub fn gate_activation(v: f32, cell_gate: bool) -> f32 {
+    let x = f32x8::splat(v);
+    (if cell_gate { tanh8(x) } else { sigmoid8(x) }).to_array()[0]
 }
 
 fn matmul(out: MatMut<'_, f32>, accum: Accum, a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
@@ -169,21 +217,24 @@ impl RecurrentQNet {
             let tc = &mut ws.tanh_c[s * b * h..(s + 1) * b * h];
             for r in 0..b {
                 let zr = &mut z[r * g4..(r + 1) * g4];
-                for (k, zk) in zr.iter_mut().enumerate() {
-                    let v = *zk + bias[k];
-                    *zk = if (2 * h..3 * h).contains(&k) {
-                        v.tanh()
-                    } else {
-                        sigmoid(v)
-                    };
+                for (zk, &bk) in zr.iter_mut().zip(bias) {
+                    *zk += bk;
                 }
+                // Gates i, f: logistic; g: tanh; o: logistic (the SIMD activations are the
+                // step's cost, not the products).
+                map8(&mut zr[..2 * h], sigmoid8);
+                map8(&mut zr[2 * h..3 * h], tanh8);
+                map8(&mut zr[3 * h..], sigmoid8);
+                let (cp, cn) = (&cprev[r * h..(r + 1) * h], &mut cnext[r * h..(r + 1) * h]);
                 for j in 0..h {
-                    let (ig, fg, gg, og) = (zr[j], zr[h + j], zr[2 * h + j], zr[3 * h + j]);
-                    let c = fg * cprev[r * h + j] + ig * gg;
-                    cnext[r * h + j] = c;
-                    let th = c.tanh();
-                    tc[r * h + j] = th;
-                    hnext[r * h + j] = og * th;
+                    cn[j] = zr[h + j] * cp[j] + zr[j] * zr[2 * h + j];
+                }
+                let tcr = &mut tc[r * h..(r + 1) * h];
+                tcr.copy_from_slice(cn);
+                map8(tcr, tanh8);
+                let hn = &mut hnext[r * h..(r + 1) * h];
+                for j in 0..h {
+                    hn[j] = zr[3 * h + j] * tcr[j];
                 }
                 if starts.is_some_and(|st| st[r] > s) {
                     hnext[r * h..(r + 1) * h].copy_from_slice(&h0[r * h..(r + 1) * h]);
@@ -554,6 +605,26 @@ mod tests {
         // Equal up to the rounding of a batch-of-1 versus batch-of-2 product.
         for (a, b) in h1.iter().chain(c1).zip(hw.iter().chain(&cw)) {
             assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn lane_activations_are_close_to_libm_and_position_independent() {
+        for k in -4000..=4000 {
+            let v = k as f32 / 97.0;
+            let s = gate_activation(v, false);
+            let t = gate_activation(v, true);
+            assert!(
+                (s - 1.0 / (1.0 + (-v).exp())).abs() < 3e-7,
+                "sigmoid({v}) = {s}"
+            );
+            assert!((t - v.tanh()).abs() < 6e-7, "tanh({v}) = {t}");
+            // A value gives the same bits in a full block and in a padded tail.
+            let mut block = [v; 8];
+            map8(&mut block, sigmoid8);
+            let mut tail = [v; 3];
+            map8(&mut tail, sigmoid8);
+            assert_eq!((block[5], tail[2]), (s, s));
         }
     }
 

@@ -37,11 +37,39 @@ impl ObsMode {
     }
 }
 
+/// A Q-network policy from a safetensors file: a feed-forward MLP (`l1.weight`, `l1.bias`,
+/// ...) or a recurrent one (`lstm.weight_ih`, `lstm.weight_hh`, `lstm.bias`, then `l1.*`, ...),
+/// checked against merge-v0's 15 inputs and 7 actions.
+pub fn policy_from_safetensors(bytes: &[u8]) -> Result<Policy> {
+    use coopmerge_algos::lstm::RecurrentQNet;
+    let (inputs, outputs, policy) = if RecurrentQNet::is_recurrent(bytes) {
+        let net = RecurrentQNet::from_safetensors(bytes).map_err(|e| anyhow::anyhow!(e))?;
+        (
+            net.shape.inputs,
+            net.shape.outputs,
+            Policy::Recurrent(std::sync::Arc::new(net)),
+        )
+    } else {
+        let net = Mlp::from_safetensors(bytes)?;
+        (
+            net.inputs(),
+            net.outputs(),
+            Policy::Network(std::sync::Arc::new(net)),
+        )
+    };
+    anyhow::ensure!(
+        inputs == OBS_DIM && outputs == N_ACTIONS,
+        "the network maps {inputs} inputs to {outputs} outputs; merge-v0 needs {OBS_DIM} -> {N_ACTIONS}"
+    );
+    Ok(policy)
+}
+
 #[derive(Args)]
 pub struct EvalArgs {
     /// policy to evaluate: `keep`, `random`, a planner `mcts-fo`, `mcts-c0`, `mcts-c0.5`,
     /// `mcts-c1`, or a Q-network file (safetensors, tensors l1.weight [out, in], l1.bias, l2.*,
-    /// ... in float32), acted on greedily
+    /// ... in float32, with lstm.weight_ih, lstm.weight_hh, lstm.bias first for a recurrent
+    /// network), acted on greedily
     #[arg(long)]
     policy: String,
     /// planner iterations per decision
@@ -127,15 +155,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
             Policy::Planner { assumption, dpw }
         }
         path => {
-            let net = Mlp::load(std::path::Path::new(path))
-                .with_context(|| format!("--policy {path}"))?;
-            anyhow::ensure!(
-                net.inputs() == OBS_DIM && net.outputs() == N_ACTIONS,
-                "--policy {path}: the network maps {} inputs to {} outputs; merge-v0 needs {OBS_DIM} -> {N_ACTIONS}",
-                net.inputs(),
-                net.outputs()
-            );
-            Policy::Network(std::sync::Arc::new(net))
+            let bytes = std::fs::read(path).with_context(|| format!("--policy {path}"))?;
+            policy_from_safetensors(&bytes).with_context(|| format!("--policy {path}"))?
         }
     };
     let progress = Progress::new("eval", a.episodes, false);

@@ -1,5 +1,7 @@
-//! Command-line interface (clap): `rollout`, `eval`, `bench`, `train`, `reproduce`, `render`.
+//! Command-line interface (clap): `rollout`, `eval`, `bench`, `train`, `reproduce`, `render`,
+//! `ablation`.
 
+mod ablation;
 mod bench;
 pub(crate) mod eval;
 pub(crate) mod figures;
@@ -40,6 +42,8 @@ enum Command {
     Reproduce(reproduce::ReproduceArgs),
     /// Draw a scene file or an evaluation episode of a run directory (png, svg or gif)
     Render(render::RenderArgs),
+    /// Train and evaluate a grid of (algorithm x observation x seed) runs; a table per cell
+    Ablation(ablation::AblationArgs),
 }
 
 /// Scenario options shared by subcommands.
@@ -84,5 +88,6 @@ pub fn run() -> Result<()> {
         Command::Train(a) => train::run(a),
         Command::Reproduce(a) => reproduce::run(a),
         Command::Render(a) => render::run(a),
+        Command::Ablation(a) => ablation::run(a),
     }
 }

@@ -1,6 +1,6 @@
 //! Progress display: an indicatif bar on a terminal, plain log lines on stderr otherwise.
 
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -19,7 +19,11 @@ impl Progress {
     /// `quiet` hides everything (machine-readable runs keep stdout clean either way).
     pub fn new(label: &str, total: usize, quiet: bool) -> Self {
         let bar = if !quiet && std::io::stderr().is_terminal() {
-            let b = ProgressBar::new(total as u64);
+            // One terminal display for every bar, so concurrent stages (ablation cells) stack.
+            static MULTI: std::sync::OnceLock<MultiProgress> = std::sync::OnceLock::new();
+            let b = MULTI
+                .get_or_init(MultiProgress::new)
+                .add(ProgressBar::new(total as u64));
             b.set_style(
                 ProgressStyle::with_template(
                     "{prefix} [{bar:40}] {pos}/{len} {per_sec} ETA {eta} {msg}",

@@ -14,9 +14,7 @@ use coopmerge::config::ScenarioConfig;
 use coopmerge::eval::{episode_rng, episode_start, record_episode, BaselinePolicy, Policy};
 use coopmerge::scenario::DT;
 use coopmerge::scene::SceneFile;
-use coopmerge_algos::mlp::Mlp;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 #[derive(Args)]
 #[command(group = clap::ArgGroup::new("source").required(true).args(["scene", "run"]))]
@@ -122,9 +120,10 @@ fn run_policy(dir: &Path, a: &RenderArgs) -> Result<(ScenarioConfig, Policy, u64
                     .join("train")
                     .join(format!("{}-seed{}", p.name(), a.seed_index))
                     .join(POLICY_FILE);
-                Policy::Network(Arc::new(
-                    Mlp::load(&path).with_context(|| format!("{}", path.display()))?,
-                ))
+                let bytes =
+                    std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+                super::eval::policy_from_safetensors(&bytes)
+                    .with_context(|| format!("{}", path.display()))?
             }
         };
         Ok((scenario, policy, cfg.reproduce.eval_seed, p.label().into()))
@@ -137,18 +136,19 @@ fn run_policy(dir: &Path, a: &RenderArgs) -> Result<(ScenarioConfig, Policy, u64
             toml::from_str(&text).with_context(|| format!("{}/config.toml", dir.display()))?;
         cfg.finish()?;
         let path = dir.join(POLICY_FILE);
-        let net = Mlp::load(&path).with_context(|| format!("{}", path.display()))?;
-        let label = match cfg.train.obs {
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let policy = super::eval::policy_from_safetensors(&bytes)
+            .with_context(|| format!("{}", path.display()))?;
+        let obs = match cfg.train.obs {
             ObsMode::Plain => "RL",
             ObsMode::Fo => "RL (FO)",
             ObsMode::Belief => "Belief RL",
         };
+        let label = match cfg.train.algo {
+            super::train::Algo::Drqn => format!("DRQN, {obs}"),
+            _ => obs.to_string(),
+        };
         // The seed of the run's own final evaluation.
-        Ok((
-            cfg.scenario,
-            Policy::Network(Arc::new(net)),
-            cfg.train.seed + 1_000_000,
-            label.into(),
-        ))
+        Ok((cfg.scenario, policy, cfg.train.seed + 1_000_000, label))
     }
 }

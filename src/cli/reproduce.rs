@@ -12,7 +12,9 @@
 use super::eval::ObsMode;
 use super::figures::{self, Bar};
 use super::progress::Progress;
-use super::train::{merge, set_key, train_run, Algo, RunConfig, Stage, TrainSettings, POLICY_FILE};
+use super::train::{
+    merge, set_key, train_or_resume, Algo, RunConfig, Stage, TrainSettings, POLICY_FILE,
+};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use coopmerge::config::ScenarioConfig;
@@ -26,11 +28,9 @@ use coopmerge::scenario::DT;
 use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::DqnConfig;
 use coopmerge_algos::mcts::DpwConfig;
-use coopmerge_algos::mlp::Mlp;
 use coopmerge_algos::stats::mean_interval;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 /// The shipped config; its values are the defaults (a test checks they agree).
@@ -347,6 +347,7 @@ impl ReproduceConfig {
                 ..self.train.clone()
             },
             dqn: self.dqn.clone(),
+            drqn: Default::default(),
             scenario: self.scenario.clone(),
         };
         cfg.finish()
@@ -558,37 +559,7 @@ fn train_stage(
     k: usize,
     label: &str,
 ) -> Result<()> {
-    let run = cfg.run_config(p, k)?;
-    let dir = train_dir(out, p, k);
-    let saved = dir.join("config.toml");
-    let resume = if saved.exists() {
-        let text = std::fs::read_to_string(&saved)?;
-        let mut old: RunConfig =
-            toml::from_str(&text).with_context(|| format!("{}: corrupt", saved.display()))?;
-        old.finish()?;
-        anyhow::ensure!(
-            old == run,
-            "{} was trained with another config; use another --out or remove it",
-            dir.display()
-        );
-        if dir.join("eval.json").exists() && dir.join(POLICY_FILE).exists() {
-            eprintln!("{label}: finished earlier, kept");
-            return Ok(());
-        }
-        dir.join("checkpoints/LATEST").exists()
-    } else {
-        false
-    };
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    if !resume {
-        write_atomic(&saved, toml::to_string(&run)?.as_bytes())?;
-    }
-    let report = train_run(&run, &dir, resume, label)?;
-    eprintln!(
-        "{label}: {} env steps in {:.1} s",
-        report["env_steps"], report["train_seconds_this_session"]
-    );
-    Ok(())
+    train_or_resume(&cfg.run_config(p, k)?, &train_dir(out, p, k), label)
 }
 
 /// The policy to evaluate for `p` (seed index `k` for a learned one).
@@ -600,8 +571,8 @@ fn policy_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId, k: Option<usize>) -
         });
     }
     let path = train_dir(out, p, k.unwrap_or(0)).join(POLICY_FILE);
-    let net = Mlp::load(&path).with_context(|| format!("{}", path.display()))?;
-    Ok(Policy::Network(Arc::new(net)))
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    super::eval::policy_from_safetensors(&bytes).with_context(|| format!("{}", path.display()))
 }
 
 fn eval_stage(
@@ -693,15 +664,23 @@ fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Row> {
             "episodes",
         )
     } else {
-        let across = |f: fn(&EvalSummary) -> f64| {
+        // Student t over the seeds' values, clipped to the metric's range.
+        let across = |f: fn(&EvalSummary) -> f64, hi: f64| {
             let m = mean_interval(&sums.iter().map(f).collect::<Vec<_>>());
-            (m.mean, [m.mean - m.half_width, m.mean + m.half_width])
+            (
+                m.mean,
+                [
+                    (m.mean - m.half_width).max(0.0),
+                    (m.mean + m.half_width).min(hi),
+                ],
+            )
         };
+        let limit = cfg.scenario.time_limit as f64;
         (
             [
-                across(|s| s.collision_pct),
-                across(|s| s.avg_steps),
-                across(|s| s.timeout_pct),
+                across(|s| s.collision_pct, 100.0),
+                across(|s| s.avg_steps, limit),
+                across(|s| s.timeout_pct, 100.0),
             ],
             "seeds",
         )

@@ -9,17 +9,16 @@ use super::progress::Progress;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use coopmerge::config::ScenarioConfig;
-use coopmerge::eval::{evaluate_baseline, summarise, EvalSummary, Policy};
+use coopmerge::eval::{evaluate_baseline, summarise, EvalSummary};
 use coopmerge::learn::MergeVecEnv;
 use coopmerge::par::Par;
 use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
+use coopmerge_algos::drqn::{Drqn, DrqnConfig};
 use coopmerge_algos::env::VecEnv as _;
 use coopmerge_algos::learner::{Learner, TrainProgress, Trainer};
-use coopmerge_algos::mlp::Mlp;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -29,6 +28,8 @@ pub enum Algo {
     Dqn,
     /// Double DQN (the reference's setting)
     Ddqn,
+    /// recurrent DRQN (LSTM, sequence replay, Double-Q targets; the `[drqn]` table)
+    Drqn,
 }
 
 /// One curriculum stage: `steps` env steps with episodes of `min_cars`..=`max_cars` cars.
@@ -105,6 +106,7 @@ impl Default for TrainSettings {
 pub struct RunConfig {
     pub train: TrainSettings,
     pub dqn: DqnConfig,
+    pub drqn: DrqnConfig,
     pub scenario: ScenarioConfig,
 }
 
@@ -223,6 +225,7 @@ impl RunConfig {
         self.train.obs.apply(&mut self.scenario);
         self.dqn.double_q = self.train.algo == Algo::Ddqn;
         self.dqn.max_steps = self.train.steps;
+        self.drqn.max_steps = self.train.steps;
         self.scenario.validate()?;
         let t = &self.train;
         anyhow::ensure!(t.steps > 0, "train.steps must be at least 1");
@@ -237,6 +240,16 @@ impl RunConfig {
         anyhow::ensure!(
             self.dqn.buffer_size >= self.dqn.batch_size,
             "dqn.buffer_size must hold at least one batch"
+        );
+        let r = &self.drqn;
+        anyhow::ensure!(
+            r.batch_size > 0
+                && r.train_freq > 0
+                && r.target_update > 0
+                && r.trace_length > 0
+                && r.buffer_size > 0
+                && r.net.hidden > 0,
+            "drqn.batch_size, train_freq, target_update, trace_length, buffer_size and net.hidden must be at least 1"
         );
         if !t.curriculum.is_empty() {
             let total: u64 = t.curriculum.iter().map(|s| s.steps).sum();
@@ -273,6 +286,121 @@ pub(crate) fn merge(base: &mut toml::Value, over: toml::Value) {
     }
 }
 
+/// The learner of a run: the loop below is the same for every algorithm.
+enum Agent {
+    Dqn(Box<Dqn>),
+    Drqn(Box<Drqn>),
+}
+
+impl Agent {
+    fn new(cfg: &RunConfig, obs_dim: usize, n_actions: usize) -> Self {
+        let seed = cfg.train.seed;
+        match cfg.train.algo {
+            Algo::Dqn | Algo::Ddqn => Agent::Dqn(Box::new(Dqn::new(
+                obs_dim,
+                n_actions,
+                cfg.dqn.clone(),
+                seed,
+            ))),
+            Algo::Drqn => Agent::Drqn(Box::new(Drqn::new(
+                obs_dim,
+                n_actions,
+                cfg.drqn.clone(),
+                seed,
+            ))),
+        }
+    }
+
+    fn learner(&mut self) -> &mut dyn Learner {
+        match self {
+            Agent::Dqn(d) => d.as_mut(),
+            Agent::Drqn(d) => d.as_mut(),
+        }
+    }
+
+    fn set_exploration_schedule(&mut self, origin: u64, span: u64) {
+        match self {
+            Agent::Dqn(d) => d.set_exploration_schedule(origin, span),
+            Agent::Drqn(d) => d.set_exploration_schedule(origin, span),
+        }
+    }
+
+    fn clear_replay(&mut self) {
+        match self {
+            Agent::Dqn(d) => d.clear_replay(),
+            Agent::Drqn(d) => d.clear_replay(),
+        }
+    }
+
+    /// The greedy policy's network as safetensors (the layout `eval --policy` loads).
+    fn policy_bytes(&self) -> Vec<u8> {
+        match self {
+            Agent::Dqn(d) => d.online.to_safetensors(),
+            Agent::Drqn(d) => d.online.to_safetensors(),
+        }
+    }
+
+    /// The online network's parameters, flat (to keep the best-evaluated weights).
+    fn params(&self) -> Vec<f32> {
+        match self {
+            Agent::Dqn(d) => d.online.params.clone(),
+            Agent::Drqn(d) => [&d.online.lstm[..], &d.online.head.params[..]].concat(),
+        }
+    }
+
+    fn set_params(&mut self, p: &[f32]) {
+        match self {
+            Agent::Dqn(d) => d.online.params.copy_from_slice(p),
+            Agent::Drqn(d) => {
+                let n = d.online.lstm.len();
+                d.online.lstm.copy_from_slice(&p[..n]);
+                d.online.head.params.copy_from_slice(&p[n..]);
+            }
+        }
+    }
+}
+
+/// `Learner` by delegation, so `Trainer` drives either algorithm.
+impl Learner for Agent {
+    fn act(&mut self, obs: &[f32], n: usize, explore: bool, actions: &mut [u8]) {
+        self.learner().act(obs, n, explore, actions)
+    }
+    fn observe(&mut self, obs: &[f32], actions: &[u8], out: &coopmerge_algos::env::EnvBatch) {
+        self.learner().observe(obs, actions, out)
+    }
+    fn update(&mut self) -> Option<f32> {
+        self.learner().update()
+    }
+    fn episode_start(&mut self, env: usize) {
+        self.learner().episode_start(env)
+    }
+    fn env_steps(&self) -> u64 {
+        match self {
+            Agent::Dqn(d) => d.env_steps(),
+            Agent::Drqn(d) => d.env_steps(),
+        }
+    }
+    fn metrics(&self) -> coopmerge_algos::learner::LearnerMetrics {
+        match self {
+            Agent::Dqn(d) => d.metrics(),
+            Agent::Drqn(d) => d.metrics(),
+        }
+    }
+    fn save(
+        &self,
+        dir: &Path,
+        with_replay: bool,
+    ) -> Result<(), coopmerge_algos::checkpoint::CheckpointError> {
+        match self {
+            Agent::Dqn(d) => Learner::save(d.as_ref(), dir, with_replay),
+            Agent::Drqn(d) => Learner::save(d.as_ref(), dir, with_replay),
+        }
+    }
+    fn load(&mut self, dir: &Path) -> Result<(), coopmerge_algos::checkpoint::CheckpointError> {
+        self.learner().load(dir)
+    }
+}
+
 /// The loop's own state in a checkpoint.
 #[derive(Serialize, Deserialize)]
 struct LoopState {
@@ -290,7 +418,7 @@ const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/
 
 fn save_checkpoint(
     dir: &Path,
-    dqn: &Dqn,
+    dqn: &Agent,
     env: &MergeVecEnv,
     state: &LoopState,
     with_replay: bool,
@@ -323,11 +451,11 @@ fn save_checkpoint(
     Ok(())
 }
 
-fn evaluate(cfg: &RunConfig, dqn: &Dqn, episodes: usize, seed: u64) -> Result<EvalSummary> {
-    let net = Arc::new(Mlp::from_safetensors(&dqn.online.to_safetensors())?);
+fn evaluate(cfg: &RunConfig, dqn: &Agent, episodes: usize, seed: u64) -> Result<EvalSummary> {
+    let policy = super::eval::policy_from_safetensors(&dqn.policy_bytes())?;
     Ok(summarise(&evaluate_baseline(
         &cfg.scenario,
-        Policy::Network(net),
+        policy,
         episodes,
         seed,
         Par::threads(cfg.train.threads),
@@ -400,7 +528,7 @@ pub fn train_run(
 ) -> Result<serde_json::Value> {
     let t = cfg.train.clone();
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
-    let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg.dqn.clone(), t.seed);
+    let mut dqn = Agent::new(cfg, env.obs_dim(), env.n_actions());
     let outcomes = env.outcomes();
     let mut state = LoopState {
         version: coopmerge_algos::checkpoint::FORMAT_VERSION,
@@ -438,7 +566,7 @@ pub fn train_run(
         t.curriculum.len().checked_sub(1)
     };
     // The ε schedule of stage k: restarted at the latest restarting stage up to k.
-    let schedule = |dqn: &mut Dqn, k: usize| {
+    let schedule = |dqn: &mut Agent, k: usize| {
         let mut origin = 0;
         let mut span = t.steps;
         for (j, s) in t.curriculum[..=k].iter().enumerate() {
@@ -509,7 +637,7 @@ pub fn train_run(
             ));
             if state.best_return.is_none_or(|b| s.avg_return > b) {
                 state.best_return = Some(s.avg_return);
-                state.best_params = Some(dqn.online.params.clone());
+                state.best_params = Some(dqn.params());
             }
         }
         if p.env_steps >= next_log || p.env_steps >= t.steps || eval_cols.is_some() {
@@ -555,10 +683,10 @@ pub fn train_run(
     save_checkpoint(dir, &dqn, &env, &state, t.checkpoint_replay)?;
     if let Some(best) = &state.best_params {
         // The reference restores the best-evaluated weights at the end (spec 9.2).
-        dqn.online.params.clone_from(best);
+        dqn.set_params(best);
     }
     let policy_path = dir.join(POLICY_FILE);
-    write_atomic(&policy_path, &dqn.online.to_safetensors())?;
+    write_atomic(&policy_path, &dqn.policy_bytes())?;
     eprintln!(
         "trained to {} env steps in {train_s:.1} s this session; policy in {}",
         dqn.env_steps(),
@@ -583,4 +711,38 @@ pub fn train_run(
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
     Ok(report)
+}
+
+/// Train `run` in `dir` unless that run is finished there; an interrupted one continues from its
+/// latest checkpoint. A directory holding another config is an error, not overwritten.
+pub fn train_or_resume(run: &RunConfig, dir: &Path, label: &str) -> Result<()> {
+    let saved = dir.join("config.toml");
+    let resume = if saved.exists() {
+        let text = std::fs::read_to_string(&saved)?;
+        let mut old: RunConfig =
+            toml::from_str(&text).with_context(|| format!("{}: corrupt", saved.display()))?;
+        old.finish()?;
+        anyhow::ensure!(
+            &old == run,
+            "{} was trained with another config; use another --out or remove it",
+            dir.display()
+        );
+        if dir.join("eval.json").exists() && dir.join(POLICY_FILE).exists() {
+            eprintln!("{label}: finished earlier, kept");
+            return Ok(());
+        }
+        dir.join("checkpoints/LATEST").exists()
+    } else {
+        false
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    if !resume {
+        write_atomic(&saved, toml::to_string(run)?.as_bytes())?;
+    }
+    let report = train_run(run, dir, resume, label)?;
+    eprintln!(
+        "{label}: {} env steps in {:.1} s",
+        report["env_steps"], report["train_seconds_this_session"]
+    );
+    Ok(())
 }

@@ -1,0 +1,393 @@
+//! `coopmerge ablation`: a grid of (algorithm x observation mode x seed) trainings, each
+//! evaluated greedily on the same seeded episodes, summarised per cell as the mean and 95 %
+//! interval over seeds. It answers questions like the one `configs/belief-vs-memory.toml` asks:
+//! does an explicit belief input beat implicit recurrent memory (DRQN) on the merge task?
+//!
+//! Each run is a `train` run directory (`DIR/runs/ALGO-OBS-seedS/`) with its evaluation
+//! (`eval.json` there, per-episode summary); finished runs are skipped and interrupted ones
+//! resume from their checkpoint, so the command can be rerun until the grid is complete.
+
+use super::eval::ObsMode;
+use super::train::{merge, set_key, train_or_resume, Algo, RunConfig, TrainSettings};
+use anyhow::{Context, Result};
+use clap::Args;
+use coopmerge::config::ScenarioConfig;
+use coopmerge::eval::{evaluate_baseline, summarise};
+use coopmerge::par::Par;
+use coopmerge_algos::checkpoint::write_atomic;
+use coopmerge_algos::dqn::DqnConfig;
+use coopmerge_algos::drqn::DrqnConfig;
+use coopmerge_algos::stats::mean_interval;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// One cell of the grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cell {
+    pub algo: Algo,
+    pub obs: ObsMode,
+}
+
+impl Cell {
+    fn name(&self) -> String {
+        let v = |x: toml::Value| x.as_str().unwrap_or("?").to_string();
+        format!(
+            "{}-{}",
+            v(toml::Value::try_from(self.algo).expect("enum")),
+            v(toml::Value::try_from(self.obs).expect("enum"))
+        )
+    }
+
+    fn label(&self) -> String {
+        let algo = match self.algo {
+            Algo::Dqn => "DQN",
+            Algo::Ddqn => "Double DQN",
+            Algo::Drqn => "DRQN",
+        };
+        let obs = match self.obs {
+            ObsMode::Plain => "plain",
+            ObsMode::Fo => "FO",
+            ObsMode::Belief => "belief",
+        };
+        format!("{algo} ({obs})")
+    }
+}
+
+/// The grid's own settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GridSettings {
+    pub cells: Vec<Cell>,
+    /// training seeds of every cell
+    pub seeds: Vec<u64>,
+    /// greedy evaluation episodes per run, on the same states for every run
+    pub eval_episodes: usize,
+    pub eval_seed: u64,
+    /// runs trained at once (each on one core)
+    pub parallel: usize,
+}
+
+impl Default for GridSettings {
+    fn default() -> Self {
+        let c = |algo, obs| Cell { algo, obs };
+        GridSettings {
+            cells: vec![
+                c(Algo::Dqn, ObsMode::Plain),
+                c(Algo::Ddqn, ObsMode::Plain),
+                c(Algo::Drqn, ObsMode::Plain),
+                c(Algo::Ddqn, ObsMode::Belief),
+                c(Algo::Drqn, ObsMode::Belief),
+                c(Algo::Ddqn, ObsMode::Fo),
+            ],
+            seeds: vec![0, 1, 2],
+            eval_episodes: 1000,
+            eval_seed: 2019,
+            parallel: 2,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct AblationConfig {
+    pub ablation: GridSettings,
+    /// the training of every run (algo, obs and seed are set per run)
+    pub train: TrainSettings,
+    pub dqn: DqnConfig,
+    pub drqn: DrqnConfig,
+    pub scenario: ScenarioConfig,
+}
+
+impl AblationConfig {
+    fn run_config(&self, cell: Cell, seed: u64) -> Result<RunConfig> {
+        let mut run = RunConfig {
+            train: TrainSettings {
+                algo: cell.algo,
+                obs: cell.obs,
+                seed,
+                final_eval_episodes: 0,
+                threads: 1,
+                ..self.train.clone()
+            },
+            dqn: self.dqn.clone(),
+            drqn: self.drqn.clone(),
+            scenario: self.scenario.clone(),
+        };
+        run.finish()
+            .with_context(|| format!("the runs of {}", cell.name()))?;
+        Ok(run)
+    }
+
+    fn validate(&self) -> Result<()> {
+        let g = &self.ablation;
+        anyhow::ensure!(!g.cells.is_empty(), "ablation.cells is empty");
+        anyhow::ensure!(!g.seeds.is_empty(), "ablation.seeds is empty");
+        anyhow::ensure!(
+            g.eval_episodes >= 1 && g.parallel >= 1,
+            "ablation.eval_episodes and ablation.parallel must be at least 1"
+        );
+        for (i, c) in g.cells.iter().enumerate() {
+            anyhow::ensure!(
+                !g.cells[..i].contains(c),
+                "ablation.cells: {} twice",
+                c.name()
+            );
+            self.run_config(*c, g.seeds[0])?;
+        }
+        Ok(())
+    }
+}
+
+#[derive(Args)]
+pub struct AblationArgs {
+    /// the grid (TOML: [ablation] cells, seeds, eval_episodes, eval_seed, parallel; [train],
+    /// [dqn], [drqn], [scenario] as for `train`; unknown keys rejected)
+    #[arg(long)]
+    config: PathBuf,
+    /// output directory; rerun with the same config to resume
+    #[arg(long)]
+    out: PathBuf,
+    /// override a config value by its dotted key, e.g. --set train.steps=1000000 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+/// One run's evaluation, as stored in its directory.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunEval {
+    cell: String,
+    seed: u64,
+    eval_seed: u64,
+    episodes: usize,
+    collision_pct: f64,
+    avg_steps: f64,
+    timeout_pct: f64,
+    success_pct: f64,
+    avg_return: f64,
+    train_s: f64,
+    eval_s: f64,
+}
+
+const EVAL_FILE: &str = "ablation-eval.json";
+
+fn run_one(cfg: &AblationConfig, out: &Path, cell: Cell, seed: u64, label: &str) -> Result<()> {
+    let run = cfg.run_config(cell, seed)?;
+    let dir = out.join("runs").join(format!("{}-seed{seed}", cell.name()));
+    let path = dir.join(EVAL_FILE);
+    if path.exists() {
+        let old: RunEval = serde_json::from_str(&std::fs::read_to_string(&path)?)
+            .with_context(|| format!("{}: corrupt", path.display()))?;
+        anyhow::ensure!(
+            old.eval_seed == cfg.ablation.eval_seed && old.episodes == cfg.ablation.eval_episodes,
+            "{} holds another evaluation; use another --out",
+            path.display()
+        );
+        eprintln!("{label}: finished earlier, kept");
+        return Ok(());
+    }
+    train_or_resume(&run, &dir, label)?;
+    let bytes = std::fs::read(dir.join(super::train::POLICY_FILE))?;
+    let policy = super::eval::policy_from_safetensors(&bytes)?;
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json"))?)?;
+    let start = Instant::now();
+    let s = summarise(&evaluate_baseline(
+        &run.scenario,
+        policy,
+        cfg.ablation.eval_episodes,
+        cfg.ablation.eval_seed,
+        Par::Seq,
+        &|_| {},
+    ));
+    let e = RunEval {
+        cell: cell.name(),
+        seed,
+        eval_seed: cfg.ablation.eval_seed,
+        episodes: s.episodes,
+        collision_pct: s.collision_pct,
+        avg_steps: s.avg_steps,
+        timeout_pct: s.timeout_pct,
+        success_pct: s.success_pct,
+        avg_return: s.avg_return,
+        train_s: report["train_seconds_this_session"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        eval_s: start.elapsed().as_secs_f64(),
+    };
+    write_atomic(&path, serde_json::to_string_pretty(&e)?.as_bytes())?;
+    eprintln!(
+        "{label}: collisions {:.1} %, steps {:.2}, time-outs {:.1} %",
+        e.collision_pct, e.avg_steps, e.timeout_pct
+    );
+    Ok(())
+}
+
+pub fn run(a: AblationArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.config)
+        .with_context(|| format!("reading {}", a.config.display()))?;
+    let file: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", a.config.display()))?;
+    let mut tree = toml::Value::try_from(AblationConfig::default()).expect("defaults serialise");
+    merge(&mut tree, toml::Value::Table(file));
+    for kv in &a.set {
+        let (k, v) = kv
+            .split_once('=')
+            .with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
+        set_key(&mut tree, k.trim(), v.trim())?;
+    }
+    let cfg: AblationConfig = tree
+        .try_into()
+        .with_context(|| format!("invalid ablation config {}", a.config.display()))?;
+    cfg.validate()?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let saved = a.out.join("config.toml");
+    if saved.exists() {
+        let old: AblationConfig = toml::from_str(&std::fs::read_to_string(&saved)?)
+            .with_context(|| format!("{}: corrupt", saved.display()))?;
+        anyhow::ensure!(
+            old == cfg,
+            "{} holds an ablation with another config; use another --out",
+            a.out.display()
+        );
+    } else {
+        write_atomic(&saved, toml::to_string(&cfg)?.as_bytes())?;
+    }
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    write_atomic(&a.out.join("command.txt"), command.as_bytes())?;
+
+    let g = &cfg.ablation;
+    let jobs: Vec<(Cell, u64)> = g
+        .cells
+        .iter()
+        .flat_map(|&c| g.seeds.iter().map(move |&s| (c, s)))
+        .collect();
+    eprintln!(
+        "ablation: {} cells x {} seeds, {} env steps each, {} at a time",
+        g.cells.len(),
+        g.seeds.len(),
+        cfg.train.steps,
+        g.parallel
+    );
+    let start = Instant::now();
+    let next = AtomicUsize::new(0);
+    let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..g.parallel.min(jobs.len()) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(cell, seed)) = jobs.get(i) else {
+                    break;
+                };
+                let label = format!("[{}/{}] {} seed {seed}", i + 1, jobs.len(), cell.name());
+                if let Err(e) = run_one(&cfg, &a.out, cell, seed, &label) {
+                    failures
+                        .lock()
+                        .expect("no panics hold it")
+                        .push(format!("{label}: {e:#}"));
+                }
+            });
+        }
+    });
+    let failures = failures.into_inner().expect("threads joined");
+    anyhow::ensure!(
+        failures.is_empty(),
+        "{} run(s) failed:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+
+    // The report, recomputed from the runs' files.
+    let mut csv = String::from("cell,algo,obs,seed,collision_pct,avg_steps,timeout_pct,success_pct,avg_return,train_s,eval_s\n");
+    let mut md = String::from(
+        "| cell | collisions % | steps | time-outs % | return |\n|---|---|---|---|---|\n",
+    );
+    for cell in &g.cells {
+        let evals: Vec<RunEval> = g
+            .seeds
+            .iter()
+            .map(|s| {
+                let p = a
+                    .out
+                    .join("runs")
+                    .join(format!("{}-seed{s}", cell.name()))
+                    .join(EVAL_FILE);
+                let text = std::fs::read_to_string(&p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                serde_json::from_str(&text).with_context(|| format!("{}: corrupt", p.display()))
+            })
+            .collect::<Result<_>>()?;
+        let algo = toml::Value::try_from(cell.algo)?;
+        let obs = toml::Value::try_from(cell.obs)?;
+        for e in &evals {
+            csv += &format!(
+                "{},{},{},{},{},{},{},{},{},{:.1},{:.1}\n",
+                e.cell,
+                algo.as_str().unwrap_or(""),
+                obs.as_str().unwrap_or(""),
+                e.seed,
+                e.collision_pct,
+                e.avg_steps,
+                e.timeout_pct,
+                e.success_pct,
+                e.avg_return,
+                e.train_s,
+                e.eval_s
+            );
+        }
+        let cellf = |f: fn(&RunEval) -> f64, digits: usize| {
+            let m = mean_interval(&evals.iter().map(f).collect::<Vec<_>>());
+            if m.half_width.is_finite() {
+                format!("{:.digits$} ± {:.digits$}", m.mean, m.half_width)
+            } else {
+                format!("{:.digits$}", m.mean)
+            }
+        };
+        md += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            cell.label(),
+            cellf(|e| e.collision_pct, 1),
+            cellf(|e| e.avg_steps, 2),
+            cellf(|e| e.timeout_pct, 1),
+            cellf(|e| e.avg_return, 3)
+        );
+    }
+    let md = format!(
+        "# coopmerge ablation\n\n`{command}`\n\n{} seeds per cell ({:?}), {} env steps each, {} evaluation episodes (seed {}, the same states for every run). Mean ± half-width of the 95 % Student-t interval over seeds.\n\n{md}",
+        g.seeds.len(),
+        g.seeds,
+        cfg.train.steps,
+        g.eval_episodes,
+        g.eval_seed
+    );
+    write_atomic(&a.out.join("ablation.csv"), csv.as_bytes())?;
+    write_atomic(&a.out.join("ablation.md"), md.as_bytes())?;
+    eprintln!(
+        "ablation done in {:.1} s; {}",
+        start.elapsed().as_secs_f64(),
+        a.out.join("ablation.md").display()
+    );
+    println!("{md}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_belief_vs_memory_config_is_valid() {
+        let text = include_str!("../../configs/belief-vs-memory.toml");
+        let file: toml::Table = toml::from_str(text).unwrap();
+        let mut tree = toml::Value::try_from(AblationConfig::default()).unwrap();
+        merge(&mut tree, toml::Value::Table(file));
+        let cfg: AblationConfig = tree.try_into().unwrap();
+        cfg.validate().unwrap();
+        assert_eq!(cfg.ablation.cells.len(), 6);
+        assert!(cfg.ablation.seeds.len() >= 3);
+        assert_eq!((cfg.scenario.min_cars, cfg.scenario.max_cars), (10, 14));
+    }
+}
