@@ -925,10 +925,18 @@ fn report_stage(
     );
     md += &markdown_table(&rows);
     md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n\n";
-    md += "| stage | wall time this invocation (s) |\n|---|---|\n";
-    for (k, v) in timings {
-        md += &format!("| {k} | {v:.1} |\n");
+    // Wall times as recorded when each stage ran (a resumed stage keeps its first timing).
+    md += "| policy | training wall time (s, all seeds) | evaluation wall time (s) |\n|---|---|---|\n";
+    for r in &rows {
+        md += &format!(
+            "| {} | {} | {:.1} |\n",
+            r.label,
+            r.train_wall_s.map_or("-".into(), |w| format!("{w:.1}")),
+            r.eval_wall_s
+        );
     }
+    let this: f64 = timings.iter().map(|t| t.1).sum();
+    md += &format!("\nThis invocation: {this:.1} s before the report.\n");
     md += &format!(
         "\n![bar plots](barplots.png)\n\n![{} episode {e}](trajectory.png)\n",
         fp.label()
