@@ -1,4 +1,4 @@
-//! A DQN update allocates nothing once its buffers exist (the learner issue's requirement),
+//! A DQN or DRQN update allocates nothing once its buffers exist (the learner issues' requirement),
 //! checked with a counting global allocator around a run of updates.
 
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
@@ -67,6 +67,57 @@ fn updates_and_greedy_actions_do_not_allocate() {
         after - before,
         0,
         "{} allocations in 200 updates",
+        after - before
+    );
+}
+
+#[test]
+fn drqn_updates_and_actions_do_not_allocate() {
+    use coopmerge_algos::drqn::{Drqn, DrqnConfig};
+    let cfg = DrqnConfig {
+        buffer_size: 500,
+        train_start: 0,
+        train_freq: 1,
+        trace_length: 8,
+        batch_size: 8,
+        burn_in: 4,
+        start_state: coopmerge_algos::seqreplay::StartState::Stored,
+        ..DrqnConfig::default()
+    };
+    let mut drqn = Drqn::new(15, 7, cfg, 0);
+    let mut out = EnvBatch::new(1, 15);
+    let obs = vec![0.1f32; 15];
+    let mut a = [0u8];
+    let mut step = |drqn: &mut Drqn, k: usize| {
+        out.obs
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, x)| *x = ((i + k) % 7) as f32 / 7.0);
+        let end = k % 25 == 24;
+        out.reward[0] = if end { 1.0 } else { 0.0 };
+        out.terminated[0] = end;
+        out.has_final_obs[0] = end;
+        drqn.act(&obs, 1, true, &mut a);
+        drqn.observe(&obs, &a, &out);
+        let loss = drqn.update();
+        if end {
+            drqn.episode_start(0);
+        }
+        loss
+    };
+    // Warm-up: more than the ring holds, so every buffer has reached its size.
+    for k in 0..700 {
+        step(&mut drqn, k);
+    }
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 700..800 {
+        assert!(step(&mut drqn, k).is_some());
+    }
+    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations in 100 DRQN steps with updates",
         after - before
     );
 }
