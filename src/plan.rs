@@ -64,9 +64,14 @@ impl GenerativeModel for MergeModel {
         s.at_goal() || s.ego_collides()
     }
 
-    fn step(&self, s: &Scenario, a: usize, _rng: &mut Xoshiro256PlusPlus) -> (Scenario, f64) {
+    fn step(&self, s: &Scenario, a: usize, rng: &mut Xoshiro256PlusPlus) -> (Scenario, f64) {
         let mut next = *s;
-        let x0 = global_pose(s.ego.lane, s.ego.s).0;
+        let r = self.step_in_place(&mut next, a, rng);
+        (next, r)
+    }
+
+    fn step_in_place(&self, next: &mut Scenario, a: usize, _rng: &mut Xoshiro256PlusPlus) -> f64 {
+        let x0 = global_pose(next.ego.lane, next.ego.s).0;
         let o = next.step(a as u8 + 1, &self.cfg);
         let x1 = global_pose(next.ego.lane, next.ego.s).0;
         let progress = if x1 > x0 { PROGRESS_REWARD } else { 0.0 };
@@ -77,6 +82,6 @@ impl GenerativeModel for MergeModel {
         } else {
             0.0
         };
-        (next, progress + terminal)
+        progress + terminal
     }
 }

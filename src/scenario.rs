@@ -463,7 +463,12 @@ impl Scenario {
     /// The ego overlaps some car (spec 1.4).
     pub fn ego_collides(&self) -> bool {
         let ego = global_pose(self.ego.lane, self.ego.s);
-        (0..self.n_cars).any(|k| vehicles_collide(ego, global_pose(Lane::Main, self.car_s[k])))
+        // The |dx| pre-filter of `vehicles_collide`, inlined here: most cars fail it, and the
+        // call per car was a fifth of a planner decision.
+        (0..self.n_cars).any(|k| {
+            let car = global_pose(Lane::Main, self.car_s[k]);
+            (car.0 - ego.0).abs() <= crate::collision::PREFILTER_DX && vehicles_collide(ego, car)
+        })
     }
 
     /// Raw 15-value features (spec 6.2).

@@ -91,3 +91,28 @@ fn baseline_assumptions_spec_10_4() {
     assert_eq!(&corrected.desired_speed[..2], &[4.0, 6.0]);
     assert_eq!(corrected.car_s()[..2], sc.car_s()[..2]);
 }
+
+/// The rollouts step in place; that path must be the copying `step` exactly.
+#[test]
+fn step_in_place_is_step() {
+    use coopmerge::rng::{stream, Domain};
+    let cfg = ScenarioConfig::default();
+    let m = MergeModel { cfg: cfg.clone() };
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
+    for e in 0..50 {
+        let mut a = Scenario::sample(&cfg, &mut stream(8, e, Domain::Scenario));
+        for k in 0..60 {
+            let action = (k * 5 + e as usize) % 7;
+            let (b, r) = m.step(&a, action, &mut rng);
+            let r2 = m.step_in_place(&mut a, action, &mut rng);
+            assert_eq!(r, r2);
+            assert_eq!(
+                serde_json::to_string(&a).unwrap(),
+                serde_json::to_string(&b).unwrap()
+            );
+            if m.is_terminal(&a) {
+                break;
+            }
+        }
+    }
+}

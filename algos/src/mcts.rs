@@ -15,6 +15,12 @@ pub trait GenerativeModel {
     fn is_terminal(&self, s: &Self::State) -> bool;
     /// Sample a successor of `s` under action `a` (0-based) and its reward.
     fn step(&self, s: &Self::State, a: usize, rng: &mut Xoshiro256PlusPlus) -> (Self::State, f64);
+    /// `step` in place (the rollouts' hot path); a model can override it to skip the copy.
+    fn step_in_place(&self, s: &mut Self::State, a: usize, rng: &mut Xoshiro256PlusPlus) -> f64 {
+        let (next, r) = self.step(s, a, rng);
+        *s = next;
+        r
+    }
 }
 
 /// Solver settings; `Default` is the paper's experiments (spec 10.2).
@@ -238,10 +244,9 @@ impl<M: GenerativeModel> Dpw<M> {
                 break;
             }
             let a = rng.random_range(0..self.model.n_actions());
-            let (next, r) = self.model.step(&state, a, rng);
+            let r = self.model.step_in_place(&mut state, a, rng);
             ret += disc * r;
             disc *= self.cfg.gamma;
-            state = next;
         }
         ret
     }
