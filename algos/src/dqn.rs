@@ -99,6 +99,44 @@ pub fn epsilon(t: u64, max_steps: u64, fraction: f64, eps_end: f64) -> f64 {
     }
 }
 
+/// The linear ε schedule of spec 9.2 over env steps `origin..origin + span`: the whole run, or
+/// one curriculum stage trained as a new run (the reference's manual curriculum, spec 8.3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Exploration {
+    pub origin: u64,
+    pub span: u64,
+    pub fraction: f64,
+    pub end: f64,
+}
+
+impl Exploration {
+    pub fn new(span: u64, fraction: f64, end: f64) -> Self {
+        Exploration {
+            origin: 0,
+            span,
+            fraction,
+            end,
+        }
+    }
+
+    /// Run the schedule again from 1, over `origin..origin + span`. It is a function of the
+    /// stage, not state: a resumed run sets it again from the stage.
+    pub fn restart(&mut self, origin: u64, span: u64) {
+        self.origin = origin;
+        self.span = span.max(1);
+    }
+
+    /// ε after `env_steps` env steps.
+    pub fn at(&self, env_steps: u64) -> f64 {
+        epsilon(
+            env_steps.saturating_sub(self.origin),
+            self.span,
+            self.fraction,
+            self.end,
+        )
+    }
+}
+
 /// A DQN / Double DQN learner.
 pub struct Dqn {
     pub cfg: DqnConfig,
@@ -128,10 +166,7 @@ pub struct Dqn {
     targeted_episodes: u64,
     /// hard target copies so far
     pub target_copies: u64,
-    /// the ε schedule runs over env steps `eps_origin..eps_origin + eps_span` (the whole run
-    /// unless a curriculum stage restarts it)
-    eps_origin: u64,
-    eps_span: u64,
+    exploration: Exploration,
 }
 
 impl Dqn {
@@ -174,8 +209,7 @@ impl Dqn {
             episodes: 0,
             targeted_episodes: 0,
             target_copies: 0,
-            eps_origin: 0,
-            eps_span: cfg.max_steps,
+            exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
             cfg,
         }
     }
@@ -185,22 +219,14 @@ impl Dqn {
         self.replay.clear();
     }
 
-    /// Run the ε schedule again from 1, over env steps `origin..origin + span` (a curriculum
-    /// stage trained as a new run, as the reference's manual curriculum did: spec 8.3). It is a
-    /// function of the stage, not state: a resumed run sets it again from the stage.
+    /// See `Exploration::restart`.
     pub fn set_exploration_schedule(&mut self, origin: u64, span: u64) {
-        self.eps_origin = origin;
-        self.eps_span = span.max(1);
+        self.exploration.restart(origin, span);
     }
 
     /// Current exploration rate.
     pub fn epsilon(&self) -> f64 {
-        epsilon(
-            self.env_steps.saturating_sub(self.eps_origin),
-            self.eps_span,
-            self.cfg.eps_fraction,
-            self.cfg.eps_end,
-        )
+        self.exploration.at(self.env_steps)
     }
 
     /// One gradient step on a sampled batch; returns the mean loss.

@@ -15,7 +15,7 @@ use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
 };
-use crate::dqn::epsilon;
+use crate::dqn::Exploration;
 use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
@@ -127,8 +127,7 @@ pub struct Drqn {
     updates: u64,
     last_loss: Option<f32>,
     last_q: Option<f32>,
-    eps_origin: u64,
-    eps_span: u64,
+    exploration: Exploration,
     ws_act: Workspace,
     ws_on: Workspace,
     ws_tg: Workspace,
@@ -175,8 +174,7 @@ impl Drqn {
             updates: 0,
             last_loss: None,
             last_q: None,
-            eps_origin: 0,
-            eps_span: cfg.max_steps,
+            exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
             ws_act: Workspace::default(),
             ws_on: Workspace::default(),
             ws_tg: Workspace::default(),
@@ -210,19 +208,14 @@ impl Drqn {
         self.replay.clear();
     }
 
-    /// See `Dqn::set_exploration_schedule`.
+    /// See `Exploration::restart`.
     pub fn set_exploration_schedule(&mut self, origin: u64, span: u64) {
-        self.eps_origin = origin;
-        self.eps_span = span.max(1);
+        self.exploration.restart(origin, span);
     }
 
+    /// Current exploration rate.
     pub fn epsilon(&self) -> f64 {
-        epsilon(
-            self.env_steps.saturating_sub(self.eps_origin),
-            self.eps_span,
-            self.cfg.eps_fraction,
-            self.cfg.eps_end,
-        )
+        self.exploration.at(self.env_steps)
     }
 
     /// One gradient step on a batch of windows; the mean loss.

@@ -193,7 +193,7 @@ pub struct Quick {
 impl Default for Quick {
     fn default() -> Self {
         Quick {
-            steps: 200_000,
+            steps: 600_000,
             eval_episodes: 200,
         }
     }
@@ -1071,9 +1071,9 @@ mod tests {
     fn quick_scales_the_curriculum_to_its_budget() {
         let mut c = ReproduceConfig::default();
         c.apply_quick();
-        assert_eq!(c.train.steps, 200_000);
+        assert_eq!(c.train.steps, 600_000);
         let stages: Vec<u64> = c.train.curriculum.iter().map(|s| s.steps).collect();
-        assert_eq!(stages, vec![100_000, 100_000]);
+        assert_eq!(stages, vec![300_000, 300_000]);
         assert_eq!(c.reproduce.eval_episodes, 200);
         c.validate().unwrap();
     }
