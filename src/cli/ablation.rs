@@ -338,25 +338,33 @@ pub fn run(a: AblationArgs) -> Result<()> {
                 e.eval_s
             );
         }
-        let cellf = |f: fn(&RunEval) -> f64, digits: usize| {
+        // Mean and 95 % Student-t interval over the seeds, clipped to the metric's range.
+        let cellf = |f: fn(&RunEval) -> f64, range: (f64, f64), digits: usize| {
             let m = mean_interval(&evals.iter().map(f).collect::<Vec<_>>());
             if m.half_width.is_finite() {
-                format!("{:.digits$} ± {:.digits$}", m.mean, m.half_width)
+                format!(
+                    "{:.digits$} [{:.digits$}, {:.digits$}]",
+                    m.mean,
+                    (m.mean - m.half_width).max(range.0),
+                    (m.mean + m.half_width).min(range.1)
+                )
             } else {
                 format!("{:.digits$}", m.mean)
             }
         };
+        let steps = (0.0, cfg.scenario.time_limit as f64);
+        let ret = (cfg.scenario.collision_reward, cfg.scenario.goal_reward);
         md += &format!(
             "| {} | {} | {} | {} | {} |\n",
             cell.label(),
-            cellf(|e| e.collision_pct, 1),
-            cellf(|e| e.avg_steps, 2),
-            cellf(|e| e.timeout_pct, 1),
-            cellf(|e| e.avg_return, 3)
+            cellf(|e| e.collision_pct, (0.0, 100.0), 1),
+            cellf(|e| e.avg_steps, steps, 2),
+            cellf(|e| e.timeout_pct, (0.0, 100.0), 1),
+            cellf(|e| e.avg_return, ret, 3)
         );
     }
     let md = format!(
-        "# coopmerge ablation\n\n`{command}`\n\n{} seeds per cell ({:?}), {} env steps each, {} evaluation episodes (seed {}, the same states for every run). Mean ± half-width of the 95 % Student-t interval over seeds.\n\n{md}",
+        "# coopmerge ablation\n\n`{command}`\n\n{} seeds per cell ({:?}), {} env steps each, {} evaluation episodes (seed {}, the same states for every run). Mean and 95 % Student-t interval over seeds, clipped to each metric's range.\n\n{md}",
         g.seeds.len(),
         g.seeds,
         cfg.train.steps,
