@@ -137,6 +137,17 @@ pub fn episode_rng(seed: u64, e: u64) -> crate::rng::Rng {
     stream(seed, e, Domain::Policy)
 }
 
+/// What a learned policy observes: the 15 features, with the belief in the cooperation slots
+/// when the scenario tracks one.
+fn observation(sc: &Scenario, cfg: &ScenarioConfig, belief: Option<&Belief>) -> [f32; OBS_DIM] {
+    let mut obs = [0.0f32; OBS_DIM];
+    sc.observe(cfg.observe_cooperation, &mut obs);
+    if let (Some(b), Some(bc)) = (belief, &cfg.belief) {
+        b.encode(sc, bc.encoding, &mut obs);
+    }
+    obs
+}
+
 /// Called after every step with the new scene, the action, its reward and the updated belief.
 type StepObserver<'a> = dyn FnMut(&Scenario, u8, f64, Option<&Belief>) + 'a;
 
@@ -171,22 +182,14 @@ fn run_episode_observed(
             Policy::Baseline(BaselinePolicy::Keep) => KEEP,
             Policy::Baseline(BaselinePolicy::Random) => rng.random_range(1..=N_ACTIONS as u8),
             Policy::Network(net) => {
-                let mut obs = [0.0f32; OBS_DIM];
-                sc.observe(cfg.observe_cooperation, &mut obs);
-                if let (Some(b), Some(bc)) = (&belief, &cfg.belief) {
-                    b.encode(&sc, bc.encoding, &mut obs);
-                }
+                let obs = observation(&sc, cfg, belief.as_ref());
                 let x: Vec<f64> = obs.iter().map(|&o| o as f64).collect();
                 net.greedy(&x)
                     .expect("the network's input size was checked against 15") as u8
                     + 1
             }
             Policy::Recurrent(net) => {
-                let mut obs = [0.0f32; OBS_DIM];
-                sc.observe(cfg.observe_cooperation, &mut obs);
-                if let (Some(b), Some(bc)) = (&belief, &cfg.belief) {
-                    b.encode(&sc, bc.encoding, &mut obs);
-                }
+                let obs = observation(&sc, cfg, belief.as_ref());
                 let (h, c, ws) = recurrent.as_mut().expect("built above");
                 let mut a = [0u8];
                 coopmerge_algos::drqn::Drqn::greedy_step(net, &obs, 1, h, c, ws, &mut a);

@@ -430,7 +430,8 @@ impl Dqn {
     }
 }
 
-fn argmax(q: &[f32]) -> usize {
+/// Index of the first maximum (the reference's greedy action).
+pub(crate) fn argmax(q: &[f32]) -> usize {
     let mut best = 0;
     for (i, &v) in q.iter().enumerate() {
         if v > q[best] {

@@ -15,7 +15,7 @@ use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
 };
-use crate::dqn::Exploration;
+use crate::dqn::{argmax, Exploration};
 use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
@@ -334,22 +334,15 @@ impl Drqn {
     }
 }
 
-fn argmax(q: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &v) in q.iter().enumerate() {
-        if v > q[best] {
-            best = i;
-        }
-    }
-    best
-}
-
 impl Learner for Drqn {
     fn act(&mut self, obs: &[f32], n: usize, explore: bool, actions: &mut [u8]) {
         self.ensure_envs(n);
         let h = self.hidden();
-        self.acted_h[..n * h].copy_from_slice(&self.h[..n * h]);
-        self.acted_c[..n * h].copy_from_slice(&self.c[..n * h]);
+        if self.cfg.start_state == StartState::Stored {
+            // The replay keeps the state each step was acted from.
+            self.acted_h[..n * h].copy_from_slice(&self.h[..n * h]);
+            self.acted_c[..n * h].copy_from_slice(&self.c[..n * h]);
+        }
         let eps = if !explore {
             0.0
         } else if self.env_steps < self.cfg.train_start {

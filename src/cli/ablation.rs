@@ -8,7 +8,8 @@
 //! resume from their checkpoint, so the command can be rerun until the grid is complete.
 
 use super::eval::ObsMode;
-use super::train::{merge, set_key, train_or_resume, Algo, RunConfig, TrainSettings};
+use super::read_json;
+use super::train::{apply_sets, merge_file, train_or_resume, Algo, RunConfig, TrainSettings};
 use anyhow::{Context, Result};
 use clap::Args;
 use coopmerge::config::ScenarioConfig;
@@ -174,13 +175,17 @@ struct RunEval {
 
 const EVAL_FILE: &str = "ablation-eval.json";
 
+/// The run directory of `cell` with training seed `seed`.
+fn run_dir(out: &Path, cell: Cell, seed: u64) -> PathBuf {
+    out.join("runs").join(format!("{}-seed{seed}", cell.name()))
+}
+
 fn run_one(cfg: &AblationConfig, out: &Path, cell: Cell, seed: u64, label: &str) -> Result<()> {
     let run = cfg.run_config(cell, seed)?;
-    let dir = out.join("runs").join(format!("{}-seed{seed}", cell.name()));
+    let dir = run_dir(out, cell, seed);
     let path = dir.join(EVAL_FILE);
     if path.exists() {
-        let old: RunEval = serde_json::from_str(&std::fs::read_to_string(&path)?)
-            .with_context(|| format!("{}: corrupt", path.display()))?;
+        let old: RunEval = read_json(&path)?;
         anyhow::ensure!(
             old.eval_seed == cfg.ablation.eval_seed && old.episodes == cfg.ablation.eval_episodes,
             "{} holds another evaluation; use another --out",
@@ -190,10 +195,8 @@ fn run_one(cfg: &AblationConfig, out: &Path, cell: Cell, seed: u64, label: &str)
         return Ok(());
     }
     train_or_resume(&run, &dir, label)?;
-    let bytes = std::fs::read(dir.join(super::train::POLICY_FILE))?;
-    let policy = super::eval::policy_from_safetensors(&bytes)?;
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json"))?)?;
+    let policy = super::eval::policy_from_file(&dir.join(super::train::POLICY_FILE))?;
+    let report: serde_json::Value = read_json(&dir.join("eval.json"))?;
     let start = Instant::now();
     let s = summarise(&evaluate_baseline(
         &run.scenario,
@@ -218,7 +221,7 @@ fn run_one(cfg: &AblationConfig, out: &Path, cell: Cell, seed: u64, label: &str)
             .unwrap_or(f64::NAN),
         eval_s: start.elapsed().as_secs_f64(),
     };
-    write_atomic(&path, serde_json::to_string_pretty(&e)?.as_bytes())?;
+    super::write_json(&path, &e)?;
     eprintln!(
         "{label}: collisions {:.1} %, steps {:.2}, time-outs {:.1} %",
         e.collision_pct, e.avg_steps, e.timeout_pct
@@ -227,18 +230,9 @@ fn run_one(cfg: &AblationConfig, out: &Path, cell: Cell, seed: u64, label: &str)
 }
 
 pub fn run(a: AblationArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&a.config)
-        .with_context(|| format!("reading {}", a.config.display()))?;
-    let file: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing {}", a.config.display()))?;
     let mut tree = toml::Value::try_from(AblationConfig::default()).expect("defaults serialise");
-    merge(&mut tree, toml::Value::Table(file));
-    for kv in &a.set {
-        let (k, v) = kv
-            .split_once('=')
-            .with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
-        set_key(&mut tree, k.trim(), v.trim())?;
-    }
+    merge_file(&mut tree, &a.config)?;
+    apply_sets(&mut tree, &a.set)?;
     let cfg: AblationConfig = tree
         .try_into()
         .with_context(|| format!("invalid ablation config {}", a.config.display()))?;
@@ -309,16 +303,7 @@ pub fn run(a: AblationArgs) -> Result<()> {
         let evals: Vec<RunEval> = g
             .seeds
             .iter()
-            .map(|s| {
-                let p = a
-                    .out
-                    .join("runs")
-                    .join(format!("{}-seed{s}", cell.name()))
-                    .join(EVAL_FILE);
-                let text = std::fs::read_to_string(&p)
-                    .with_context(|| format!("reading {}", p.display()))?;
-                serde_json::from_str(&text).with_context(|| format!("{}: corrupt", p.display()))
-            })
+            .map(|&s| read_json(&run_dir(&a.out, *cell, s).join(EVAL_FILE)))
             .collect::<Result<_>>()?;
         let algo = toml::Value::try_from(cell.algo)?;
         let obs = toml::Value::try_from(cell.obs)?;
@@ -385,6 +370,7 @@ pub fn run(a: AblationArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cli::train::merge;
 
     #[test]
     fn shipped_belief_vs_memory_config_is_valid() {

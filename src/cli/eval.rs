@@ -64,6 +64,12 @@ pub fn policy_from_safetensors(bytes: &[u8]) -> Result<Policy> {
     Ok(policy)
 }
 
+/// `policy_from_safetensors` of a file, naming the file in any error.
+pub fn policy_from_file(path: &std::path::Path) -> Result<Policy> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    policy_from_safetensors(&bytes).with_context(|| format!("{}", path.display()))
+}
+
 #[derive(Args)]
 pub struct EvalArgs {
     /// policy to evaluate: `keep`, `random`, a planner `mcts-fo`, `mcts-c0`, `mcts-c0.5`,
@@ -154,10 +160,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
             };
             Policy::Planner { assumption, dpw }
         }
-        path => {
-            let bytes = std::fs::read(path).with_context(|| format!("--policy {path}"))?;
-            policy_from_safetensors(&bytes).with_context(|| format!("--policy {path}"))?
-        }
+        path => policy_from_file(std::path::Path::new(path))
+            .with_context(|| format!("--policy {path}"))?,
     };
     let progress = Progress::new("eval", a.episodes, false);
     let start = std::time::Instant::now();

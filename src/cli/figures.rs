@@ -68,23 +68,26 @@ trait Still {
         DB::ErrorType: 'static;
 }
 
+/// White background, the figure, and the backend's final write.
+fn paint<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &impl Still) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    fig.draw(&root)?;
+    root.present()?;
+    Ok(())
+}
+
 /// Draw a still figure as PNG or SVG (by the extension).
 fn still(path: &Path, fig: &impl Still) -> Result<()> {
     register_font();
     match Format::of(path)? {
         Format::Png => atomically(path, |tmp| {
-            let root = BitMapBackend::new(tmp, fig.size()).into_drawing_area();
-            root.fill(&WHITE)?;
-            fig.draw(&root)?;
-            root.present()?;
-            Ok(())
+            paint(BitMapBackend::new(tmp, fig.size()).into_drawing_area(), fig)
         }),
         Format::Svg => atomically(path, |tmp| {
-            let root = SVGBackend::new(tmp, fig.size()).into_drawing_area();
-            root.fill(&WHITE)?;
-            fig.draw(&root)?;
-            root.present()?;
-            Ok(())
+            paint(SVGBackend::new(tmp, fig.size()).into_drawing_area(), fig)
         }),
         Format::Gif => anyhow::bail!("{}: this figure is a still (png or svg)", path.display()),
     }

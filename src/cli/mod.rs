@@ -79,6 +79,23 @@ impl ScenarioArgs {
     }
 }
 
+/// Read a JSON file the CLI wrote, naming the file in any error.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
+    use anyhow::Context;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: corrupt", path.display()))
+}
+
+/// Write `value` as pretty JSON, atomically.
+pub(crate) fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> Result<()> {
+    coopmerge_algos::checkpoint::write_atomic(
+        path,
+        serde_json::to_string_pretty(value)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
 pub fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {

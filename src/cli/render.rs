@@ -6,7 +6,7 @@
 
 use super::eval::ObsMode;
 use super::figures::{self, Format};
-use super::reproduce::{PolicyId, ReproduceConfig};
+use super::reproduce::{policy_of, PolicyId, ReproduceConfig};
 use super::train::{RunConfig, POLICY_FILE};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -109,24 +109,13 @@ fn run_policy(dir: &Path, a: &RenderArgs) -> Result<(ScenarioConfig, Policy, u64
         let cfg: ReproduceConfig =
             toml::from_str(&text).with_context(|| format!("{}/config.toml", dir.display()))?;
         let p = PolicyId::parse(a.policy.as_deref().unwrap_or("belief-rl"))?;
-        let scenario = cfg.eval_scenario(p);
-        let policy = match p.assumption(cfg.mcts.assume_true_desired_speed) {
-            Some(assumption) => Policy::Planner {
-                assumption,
-                dpw: cfg.dpw(),
-            },
-            None => {
-                let path = dir
-                    .join("train")
-                    .join(format!("{}-seed{}", p.name(), a.seed_index))
-                    .join(POLICY_FILE);
-                let bytes =
-                    std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-                super::eval::policy_from_safetensors(&bytes)
-                    .with_context(|| format!("{}", path.display()))?
-            }
-        };
-        Ok((scenario, policy, cfg.reproduce.eval_seed, p.label().into()))
+        let policy = policy_of(&cfg, dir, p, p.learned().map(|_| a.seed_index))?;
+        Ok((
+            cfg.eval_scenario(p),
+            policy,
+            cfg.reproduce.eval_seed,
+            p.label().into(),
+        ))
     } else {
         anyhow::ensure!(
             a.policy.is_none(),
@@ -135,10 +124,7 @@ fn run_policy(dir: &Path, a: &RenderArgs) -> Result<(ScenarioConfig, Policy, u64
         let mut cfg: RunConfig =
             toml::from_str(&text).with_context(|| format!("{}/config.toml", dir.display()))?;
         cfg.finish()?;
-        let path = dir.join(POLICY_FILE);
-        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-        let policy = super::eval::policy_from_safetensors(&bytes)
-            .with_context(|| format!("{}", path.display()))?;
+        let policy = super::eval::policy_from_file(&dir.join(POLICY_FILE))?;
         let obs = match cfg.train.obs {
             ObsMode::Plain => "RL",
             ObsMode::Fo => "RL (FO)",

@@ -13,8 +13,10 @@ use super::eval::ObsMode;
 use super::figures::{self, Bar};
 use super::progress::Progress;
 use super::train::{
-    merge, set_key, train_or_resume, Algo, RunConfig, Stage, TrainSettings, POLICY_FILE,
+    apply_sets, merge_file, set_key, train_or_resume, Algo, RunConfig, Stage, TrainSettings,
+    POLICY_FILE,
 };
+use super::{read_json, write_json};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use coopmerge::config::ScenarioConfig;
@@ -325,7 +327,6 @@ impl ReproduceConfig {
             self.mcts.iterations >= 1 && self.mcts.depth >= 1,
             "mcts.iterations and mcts.depth must be at least 1"
         );
-        self.policies()?;
         self.scenario.validate().context("scenario")?;
         for p in self
             .policies()?
@@ -412,11 +413,7 @@ impl ReproduceArgs {
     fn resolve(&self) -> Result<ReproduceConfig> {
         let mut tree: toml::Value = toml::from_str(PAPER_TOML).context("configs/paper.toml")?;
         if let Some(p) = &self.config {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let file: toml::Table =
-                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-            merge(&mut tree, toml::Value::Table(file));
+            merge_file(&mut tree, p)?;
         }
         if let Some(k) = self.seeds {
             set_key(&mut tree, "reproduce.seeds", &k.to_string())?;
@@ -424,12 +421,7 @@ impl ReproduceArgs {
         if let Some(t) = self.threads {
             set_key(&mut tree, "reproduce.threads", &t.to_string())?;
         }
-        for kv in &self.set {
-            let (k, v) = kv
-                .split_once('=')
-                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
-            set_key(&mut tree, k.trim(), v.trim())?;
-        }
+        apply_sets(&mut tree, &self.set)?;
         let mut cfg: ReproduceConfig = tree.try_into().context("invalid reproduce config")?;
         if self.quick {
             cfg.apply_quick();
@@ -526,17 +518,6 @@ fn stage_banner(text: &str) {
     eprintln!("== {text}");
 }
 
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: corrupt", path.display()))
-}
-
-fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
-    write_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())?;
-    Ok(())
-}
-
 /// The run directory of learned policy `p`, seed index `k`.
 fn train_dir(out: &Path, p: PolicyId, k: usize) -> PathBuf {
     out.join("train").join(format!("{}-seed{k}", p.name()))
@@ -563,16 +544,19 @@ fn train_stage(
 }
 
 /// The policy to evaluate for `p` (seed index `k` for a learned one).
-fn policy_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId, k: Option<usize>) -> Result<Policy> {
+pub(crate) fn policy_of(
+    cfg: &ReproduceConfig,
+    out: &Path,
+    p: PolicyId,
+    k: Option<usize>,
+) -> Result<Policy> {
     if let Some(assumption) = p.assumption(cfg.mcts.assume_true_desired_speed) {
         return Ok(Policy::Planner {
             assumption,
             dpw: cfg.dpw(),
         });
     }
-    let path = train_dir(out, p, k.unwrap_or(0)).join(POLICY_FILE);
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    super::eval::policy_from_safetensors(&bytes).with_context(|| format!("{}", path.display()))
+    super::eval::policy_from_file(&train_dir(out, p, k.unwrap_or(0)).join(POLICY_FILE))
 }
 
 fn eval_stage(
@@ -852,6 +836,7 @@ fn report_stage(
         .into_iter()
         .map(|p| row_of(cfg, out, p))
         .collect::<Result<_>>()?;
+    let machine = machine();
     write_atomic(&out.join("results.csv"), csv(&rows).as_bytes())?;
     let stage_s: serde_json::Map<String, serde_json::Value> = timings
         .iter()
@@ -862,7 +847,7 @@ fn report_stage(
         &serde_json::json!({
             "scenario": coopmerge::config::SCENARIO_ID,
             "command": command,
-            "machine": machine(),
+            "machine": machine,
             "eval_episodes": cfg.reproduce.eval_episodes,
             "eval_seed": cfg.reproduce.eval_seed,
             "train_steps": cfg.train.steps,
@@ -921,7 +906,7 @@ fn report_stage(
         } else {
             "over episodes (Wilson for rates, t for steps)"
         },
-        machine()
+        machine
     );
     md += &markdown_table(&rows);
     md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n\n";

@@ -178,11 +178,7 @@ impl RunConfig {
     fn resolve(a: &TrainArgs) -> Result<Self> {
         let mut tree = toml::Value::try_from(RunConfig::default()).expect("defaults serialise");
         if let Some(p) = &a.config {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let file: toml::Table =
-                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-            merge(&mut tree, toml::Value::Table(file));
+            merge_file(&mut tree, p)?;
         }
         let flags = [
             a.algo
@@ -203,12 +199,7 @@ impl RunConfig {
         for (k, v) in flags.into_iter().flatten() {
             set_key(&mut tree, k, &v.to_string())?;
         }
-        for kv in &a.set {
-            let (k, v) = kv
-                .split_once('=')
-                .with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
-            set_key(&mut tree, k.trim(), v.trim())?;
-        }
+        apply_sets(&mut tree, &a.set)?;
         let mut cfg: RunConfig = tree.try_into().context("invalid run config")?;
         if let Some(t) = a.traffic {
             cfg.scenario.set_traffic(t);
@@ -270,6 +261,27 @@ impl RunConfig {
     }
 }
 
+/// Merge the TOML file `path` over `tree` (a `--config`).
+pub(crate) fn merge_file(tree: &mut toml::Value, path: &Path) -> Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    merge(tree, toml::Value::Table(file));
+    Ok(())
+}
+
+/// Apply `--set KEY=VALUE` overrides to `tree`.
+pub(crate) fn apply_sets(tree: &mut toml::Value, sets: &[String]) -> Result<()> {
+    for kv in sets {
+        let (k, v) = kv
+            .split_once('=')
+            .with_context(|| format!("--set {kv}: expected KEY=VALUE"))?;
+        set_key(tree, k.trim(), v.trim())?;
+    }
+    Ok(())
+}
+
 pub(crate) fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
         (toml::Value::Table(b), toml::Value::Table(o)) => {
@@ -315,6 +327,13 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.as_mut(),
             Agent::Drqn(d) => d.as_mut(),
+        }
+    }
+
+    fn learner_ref(&self) -> &dyn Learner {
+        match self {
+            Agent::Dqn(d) => d.as_ref(),
+            Agent::Drqn(d) => d.as_ref(),
         }
     }
 
@@ -375,26 +394,17 @@ impl Learner for Agent {
         self.learner().episode_start(env)
     }
     fn env_steps(&self) -> u64 {
-        match self {
-            Agent::Dqn(d) => d.env_steps(),
-            Agent::Drqn(d) => d.env_steps(),
-        }
+        self.learner_ref().env_steps()
     }
     fn metrics(&self) -> coopmerge_algos::learner::LearnerMetrics {
-        match self {
-            Agent::Dqn(d) => d.metrics(),
-            Agent::Drqn(d) => d.metrics(),
-        }
+        self.learner_ref().metrics()
     }
     fn save(
         &self,
         dir: &Path,
         with_replay: bool,
     ) -> Result<(), coopmerge_algos::checkpoint::CheckpointError> {
-        match self {
-            Agent::Dqn(d) => Learner::save(d.as_ref(), dir, with_replay),
-            Agent::Drqn(d) => Learner::save(d.as_ref(), dir, with_replay),
-        }
+        self.learner_ref().save(dir, with_replay)
     }
     fn load(&mut self, dir: &Path) -> Result<(), coopmerge_algos::checkpoint::CheckpointError> {
         self.learner().load(dir)
