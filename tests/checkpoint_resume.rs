@@ -19,7 +19,10 @@ fn setup() -> (Dqn, MergeVecEnv) {
         target_update: 300,
         ..DqnConfig::default()
     };
-    (Dqn::new(env.obs_dim(), env.n_actions(), cfg, 11), env)
+    (
+        Dqn::new(env.obs_dim(), env.n_actions(), cfg, 11).unwrap(),
+        env,
+    )
 }
 
 fn run_until(trainer: &mut Trainer, dqn: &mut Dqn, env: &mut MergeVecEnv, steps: u64) {
@@ -51,18 +54,18 @@ fn resumed_training_equals_uninterrupted_training() {
 
     let bits = |p: &[f32]| p.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(
-        bits(&a.online.params),
-        bits(&c.online.params),
+        bits(&a.online().params),
+        bits(&c.online().params),
         "online network"
     );
     assert_eq!(
-        bits(&a.target.params),
-        bits(&c.target.params),
+        bits(&a.target().params),
+        bits(&c.target().params),
         "target network"
     );
     assert_ne!(
-        bits(&a.online.params),
-        bits(&setup().0.online.params),
+        bits(&a.online().params),
+        bits(&setup().0.online().params),
         "training changed the network"
     );
 }
@@ -81,7 +84,7 @@ fn bad_checkpoints_are_refused_clearly() {
         },
         ..DqnConfig::default()
     };
-    let mut other = Dqn::new(15, 7, cfg, 0);
+    let mut other = Dqn::new(15, 7, cfg, 0).unwrap();
     assert!(matches!(
         other.load(dir.path()),
         Err(CheckpointError::Mismatch(_))

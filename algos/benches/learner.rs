@@ -1,40 +1,28 @@
 //! Criterion benchmarks of the learner kernels: one DQN update (batch 32, the default
 //! 15-64-32-7 network, prioritized replay), a greedy action for one observation, and the
 //! forward/backward passes alone; one DRQN update (B = 32 windows, hidden 64) at T = 8 and at the
-//! reference's T = 40.
+//! reference's T = 40; with `--features tch` the same DRQN updates and DQN updates for batch
+//! 32 / 256 / 4096 and widths 64-32 / 256-256 on libtorch's CPU backend beside the native one.
 
+use coopmerge_algos::backend::{BackendConfig, BackendKind};
+use coopmerge_algos::bench::one_update;
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
 use coopmerge_algos::drqn::{Drqn, DrqnConfig};
 use coopmerge_algos::env::EnvBatch;
 use coopmerge_algos::learner::Learner;
-use coopmerge_algos::qnet::{QNet, Workspace};
+use coopmerge_algos::qnet::{QNet, QNetConfig, Workspace};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use rand::{RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use std::hint::black_box;
 use std::time::Duration;
 
-/// A DQN whose replay holds 5000 random transitions and whose updates are all due.
 fn filled_dqn() -> Dqn {
-    let cfg = DqnConfig {
+    coopmerge_algos::bench::filled_dqn(DqnConfig {
         buffer_size: 10_000,
-        train_start: 0,
-        train_freq: 1,
         ..DqnConfig::default()
-    };
-    let mut dqn = Dqn::new(15, 7, cfg, 0);
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-    let mut out = EnvBatch::new(1, 15);
-    for _ in 0..5000 {
-        let obs: Vec<f32> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
-        out.obs
-            .iter_mut()
-            .for_each(|x| *x = rng.random_range(-1.0..1.0));
-        out.reward[0] = [0.0, 0.0, 0.0, 1.0, -1.0][rng.random_range(0..5)];
-        out.terminated[0] = out.reward[0] != 0.0;
-        dqn.observe(&obs, &[rng.random_range(0..7)], &out);
-    }
-    dqn
+    })
+    .expect("native backend")
 }
 
 fn update(c: &mut Criterion) {
@@ -114,34 +102,63 @@ fn passes(c: &mut Criterion) {
     g.finish();
 }
 
-/// A DRQN whose replay holds 400 random 50-step episodes and whose updates are all due.
-fn filled_drqn(trace_length: usize, threads: usize) -> Drqn {
-    // Learning starts with the bench's first step, so each iteration runs exactly one update.
-    let cfg = DrqnConfig {
-        buffer_size: 40_000,
-        train_start: 20_001,
-        train_freq: 1,
+fn filled_drqn(trace_length: usize, threads: usize, backend: &BackendConfig) -> Drqn {
+    coopmerge_algos::bench::filled_drqn(DrqnConfig {
         trace_length,
         threads,
+        backend: backend.clone(),
         ..DrqnConfig::default()
-    };
-    let mut drqn = Drqn::new(15, 7, cfg, 0);
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-    let mut out = EnvBatch::new(1, 15);
-    for k in 0..20_000 {
-        let obs: Vec<f32> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
-        out.obs
-            .iter_mut()
-            .for_each(|x| *x = rng.random_range(-1.0..1.0));
-        out.final_obs.copy_from_slice(&out.obs);
-        let end = k % 50 == 49;
-        out.reward[0] = if end { 1.0 } else { 0.0 };
-        out.terminated[0] = end;
-        out.has_final_obs[0] = end;
-        drqn.observe(&obs, &[rng.random_range(0..7)], &out);
-        drqn.update();
+    })
+    .expect("backend available")
+}
+
+/// The backends this build has: native, and libtorch on the CPU with `--features tch`.
+fn backends() -> Vec<(&'static str, BackendConfig)> {
+    let mut v = vec![("native", BackendConfig::default())];
+    if cfg!(feature = "tch") {
+        v.push((
+            "tch_cpu",
+            BackendConfig {
+                kind: BackendKind::Tch,
+                ..BackendConfig::default()
+            },
+        ));
     }
-    drqn
+    v
+}
+
+/// One DQN update (uniform replay, so only the networks differ) for batch 32, 256, 4096 and
+/// hidden widths 64-32 and 256-256, on each backend.
+fn backend_update(c: &mut Criterion) {
+    let mut g = c.benchmark_group("dqn_backend");
+    g.measurement_time(Duration::from_secs(2))
+        .warm_up_time(Duration::from_millis(300))
+        .sample_size(20);
+    g.throughput(Throughput::Elements(1));
+    for (name, backend) in backends() {
+        for widths in [[64, 32], [256, 256]] {
+            for batch in [32, 256, 4096] {
+                let mut dqn = coopmerge_algos::bench::filled_dqn(DqnConfig {
+                    net: QNetConfig {
+                        sizes: vec![15, widths[0], widths[1], 7],
+                        ..QNetConfig::default()
+                    },
+                    batch_size: batch,
+                    prioritized_replay: false,
+                    backend: backend.clone(),
+                    ..DqnConfig::default()
+                })
+                .expect("backend available");
+                let out = EnvBatch::new(1, 15);
+                let obs = vec![0.1f32; 15];
+                g.bench_function(
+                    format!("{name}_update_b{batch}_w{}-{}", widths[0], widths[1]),
+                    |b| b.iter(|| black_box(one_update(&mut dqn, &out, &obs))),
+                );
+            }
+        }
+    }
+    g.finish();
 }
 
 fn drqn_update(c: &mut Criterion) {
@@ -150,20 +167,30 @@ fn drqn_update(c: &mut Criterion) {
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
     g.throughput(Throughput::Elements(1));
-    for (t, threads) in [(8, 1), (40, 1), (8, 2), (40, 2)] {
-        let mut drqn = filled_drqn(t, threads);
-        let mut out = EnvBatch::new(1, 15);
-        out.obs.fill(0.1);
-        let obs = vec![0.1f32; 15];
-        g.bench_function(format!("update_b32_t{t}_h64_threads{threads}"), |b| {
-            b.iter(|| {
-                drqn.observe(&obs, &[3], &out);
-                black_box(drqn.update())
-            })
-        });
+    for (name, backend) in backends() {
+        for (t, threads) in [(8, 1), (40, 1), (8, 2), (40, 2)] {
+            if name != "native" && threads > 1 {
+                continue; // libtorch's own thread pool, not ours
+            }
+            let mut drqn = filled_drqn(t, threads, &backend);
+            let mut out = EnvBatch::new(1, 15);
+            out.obs.fill(0.1);
+            let obs = vec![0.1f32; 15];
+            let label = if name == "native" {
+                format!("update_b32_t{t}_h64_threads{threads}")
+            } else {
+                format!("{name}_update_b32_t{t}_h64")
+            };
+            g.bench_function(label, |b| {
+                b.iter(|| {
+                    drqn.observe(&obs, &[3], &out);
+                    black_box(drqn.update())
+                })
+            });
+        }
     }
     g.finish();
 }
 
-criterion_group!(benches, update, passes, drqn_update);
+criterion_group!(benches, update, passes, drqn_update, backend_update);
 criterion_main!(benches);

@@ -3,13 +3,14 @@
 //! every `train_freq` env steps, a hard target copy every `target_update` env steps, and the
 //! loss. Defaults are the reference's settings (spec 9.1); `double_q` turns Double DQN on.
 
+use crate::backend::{BackendConfig, BackendError, MlpPair, PairState, Which};
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
 };
 use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerMetrics};
-use crate::qnet::{huber, Adam, QNet, QNetConfig, Workspace};
+use crate::qnet::{huber, QNet, QNetConfig};
 use crate::replay::{
     Batch, PrioritizedConfig, PrioritizedReplay, Replay, ReplayState, Transition, UniformReplay,
 };
@@ -64,6 +65,8 @@ pub struct DqnConfig {
     /// clip the gradient to this global L2 norm (the reference does not clip)
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_grad_norm: Option<f32>,
+    /// which implementation computes the networks (native CPU kernels or libtorch)
+    pub backend: BackendConfig,
 }
 
 impl Default for DqnConfig {
@@ -85,6 +88,7 @@ impl Default for DqnConfig {
             per: PrioritizedConfig::default(),
             loss: LossKind::HuberOfWeighted,
             max_grad_norm: None,
+            backend: BackendConfig::default(),
         }
     }
 }
@@ -140,9 +144,8 @@ impl Exploration {
 /// A DQN / Double DQN learner.
 pub struct Dqn {
     pub cfg: DqnConfig,
-    pub online: QNet,
-    pub target: QNet,
-    adam: Adam,
+    /// online and target networks with Adam, on the configured backend
+    nets: MlpPair,
     replay: Box<dyn Replay + Send>,
     rng: Xoshiro256PlusPlus,
     n_actions: usize,
@@ -151,11 +154,10 @@ pub struct Dqn {
     /// env steps already accounted for by updates / target copies
     trained_until: u64,
     targeted_until: u64,
-    ws_online: Workspace,
-    ws_target: Workspace,
     batch: Batch,
-    grad: Vec<f32>,
     d_out: Vec<f32>,
+    /// Q_target(o′, a*) per row of the batch
+    next_value: Vec<f32>,
     td: Vec<f32>,
     a_star: Vec<usize>,
     updates: u64,
@@ -170,11 +172,18 @@ pub struct Dqn {
 }
 
 impl Dqn {
-    pub fn new(obs_dim: usize, n_actions: usize, mut cfg: DqnConfig, seed: u64) -> Self {
+    /// A learner whose networks are initialised from `seed` (the same first weights on every
+    /// backend); an error where the configured backend is not available.
+    pub fn new(
+        obs_dim: usize,
+        n_actions: usize,
+        mut cfg: DqnConfig,
+        seed: u64,
+    ) -> Result<Self, BackendError> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         cfg.net.sizes[0] = obs_dim;
         *cfg.net.sizes.last_mut().unwrap() = n_actions;
-        let online = QNet::new(&cfg.net.sizes, &mut rng);
+        let nets = MlpPair::init(&cfg.net.sizes, &mut rng, (&cfg.net).into(), &cfg.backend)?;
         let replay: Box<dyn Replay + Send> = if cfg.prioritized_replay {
             Box::new(PrioritizedReplay::new(
                 cfg.buffer_size,
@@ -184,11 +193,8 @@ impl Dqn {
         } else {
             Box::new(UniformReplay::new(cfg.buffer_size, obs_dim))
         };
-        let n_params = online.params.len();
-        Dqn {
-            adam: Adam::new(n_params, &cfg.net),
-            target: online.clone(),
-            online,
+        Ok(Dqn {
+            nets,
             replay,
             rng,
             n_actions,
@@ -196,11 +202,9 @@ impl Dqn {
             env_steps: 0,
             trained_until: 0,
             targeted_until: 0,
-            ws_online: Workspace::default(),
-            ws_target: Workspace::default(),
             batch: Batch::default(),
-            grad: vec![0.0; n_params],
             d_out: Vec::new(),
+            next_value: Vec::new(),
             td: Vec::new(),
             a_star: Vec::new(),
             updates: 0,
@@ -211,7 +215,22 @@ impl Dqn {
             target_copies: 0,
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
             cfg,
-        }
+        })
+    }
+
+    /// A host copy of the online network (the greedy policy).
+    pub fn online(&self) -> QNet {
+        self.nets.net(Which::Online)
+    }
+
+    /// A host copy of the target network.
+    pub fn target(&self) -> QNet {
+        self.nets.net(Which::Target)
+    }
+
+    /// Replace the online network's parameters (flat, `QNet` layout).
+    pub fn set_online(&mut self, params: &[f32]) -> Result<(), BackendError> {
+        self.nets.set_online(params)
     }
 
     /// Forget the replay buffer (a curriculum stage that does not keep it).
@@ -235,23 +254,26 @@ impl Dqn {
         self.replay.sample(b, &mut self.rng, &mut self.batch);
         // Target: y = r + (1 − terminated)·γ·Q_target(o′, a*), a* from the online net (Double
         // DQN) or the target net (DQN).
-        self.target
-            .forward(&self.batch.next_obs, b, &mut self.ws_target);
         self.a_star.clear();
         if self.cfg.double_q {
-            self.online
-                .forward(&self.batch.next_obs, b, &mut self.ws_online);
+            let q_next_online = self.nets.forward(Which::Online, &self.batch.next_obs, b);
             self.a_star
-                .extend(self.ws_online.output(b).chunks_exact(na).map(argmax));
-        } else {
-            self.a_star
-                .extend(self.ws_target.output(b).chunks_exact(na).map(argmax));
+                .extend(q_next_online.chunks_exact(na).map(argmax));
         }
-        let q_next_target = self.ws_target.output(b);
-        let a_star = &self.a_star;
-        // Loss on Q_online(o, a): its activations stay in the workspace for the backward pass.
-        self.online.forward(&self.batch.obs, b, &mut self.ws_online);
-        let q = self.ws_online.output(b);
+        let q_next_target = self.nets.forward(Which::Target, &self.batch.next_obs, b);
+        if !self.cfg.double_q {
+            self.a_star
+                .extend(q_next_target.chunks_exact(na).map(argmax));
+        }
+        self.next_value.clear();
+        self.next_value.extend(
+            q_next_target
+                .chunks_exact(na)
+                .zip(&self.a_star)
+                .map(|(q, &a)| q[a]),
+        );
+        // Loss on Q_online(o, a): the backend keeps this pass for the backward one.
+        let q = self.nets.forward_train(&self.batch.obs, b);
         self.d_out.clear();
         self.d_out.resize(b * na, 0.0);
         self.td.clear();
@@ -261,7 +283,7 @@ impl Dqn {
             let bootstrap = if self.batch.terminated[i] {
                 0.0
             } else {
-                gamma * q_next_target[i * na + a_star[i]]
+                gamma * self.next_value[i]
             };
             let y = self.batch.reward[i] + bootstrap;
             let a = self.batch.action[i] as usize;
@@ -282,15 +304,8 @@ impl Dqn {
             self.d_out[i * na + a] = dl / b as f32;
             self.td.push(delta);
         }
-        self.online
-            .backward(&self.d_out, b, &mut self.ws_online, &mut self.grad);
-        if let Some(max) = self.cfg.max_grad_norm {
-            let norm = self.grad.iter().map(|g| g * g).sum::<f32>().sqrt();
-            if norm > max {
-                self.grad.iter_mut().for_each(|g| *g *= max / norm);
-            }
-        }
-        self.adam.step(&mut self.online.params, &self.grad);
+        self.nets.backward(&self.d_out, b);
+        self.nets.step(self.cfg.max_grad_norm);
         self.replay.update_priorities(&self.batch.index, &self.td);
         self.updates += 1;
         self.last_loss = Some(loss);
@@ -338,12 +353,13 @@ impl Dqn {
             path: dir.display().to_string(),
             source,
         })?;
-        let n = self.online.params.len();
+        let n = self.nets.n_params();
+        let nets = self.nets.state();
         let mut tensors = Tensors::new();
-        tensors.insert("online".into(), (vec![n], self.online.params.clone()));
-        tensors.insert("target".into(), (vec![n], self.target.params.clone()));
-        tensors.insert("adam_m".into(), (vec![n], self.adam.m.clone()));
-        tensors.insert("adam_v".into(), (vec![n], self.adam.v.clone()));
+        tensors.insert("online".into(), (vec![n], nets.online));
+        tensors.insert("target".into(), (vec![n], nets.target));
+        tensors.insert("adam_m".into(), (vec![n], nets.adam_m));
+        tensors.insert("adam_v".into(), (vec![n], nets.adam_v));
         let replay = with_replay.then(|| {
             let s = self.replay.export();
             tensors.insert("replay_obs".into(), (vec![s.len, s.dim], s.obs));
@@ -362,12 +378,12 @@ impl Dqn {
         });
         let state = DqnState {
             version: FORMAT_VERSION,
-            sizes: self.online.sizes.clone(),
+            sizes: self.nets.sizes().to_vec(),
             double_q: self.cfg.double_q,
             env_steps: self.env_steps,
             trained_until: self.trained_until,
             targeted_until: self.targeted_until,
-            adam_t: self.adam.t,
+            adam_t: nets.adam_t,
             rng: self.rng.clone(),
             updates: self.updates,
             episodes: self.episodes,
@@ -387,19 +403,22 @@ impl Dqn {
     /// Restore a checkpoint written by `save` into a learner built with the same settings.
     pub fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let state: DqnState = read_json(&dir.join("dqn.json"))?;
-        if state.sizes != self.online.sizes {
+        if state.sizes != self.nets.sizes() {
             return Err(CheckpointError::Mismatch(format!(
                 "network {:?}, this run has {:?}",
-                state.sizes, self.online.sizes
+                state.sizes,
+                self.nets.sizes()
             )));
         }
         let mut t = read_safetensors(&dir.join("dqn.safetensors"))?;
-        let n = self.online.params.len();
-        self.online.params = take(&mut t, "online", &[n])?;
-        self.target.params = take(&mut t, "target", &[n])?;
-        self.adam.m = take(&mut t, "adam_m", &[n])?;
-        self.adam.v = take(&mut t, "adam_v", &[n])?;
-        self.adam.t = state.adam_t;
+        let n = self.nets.n_params();
+        let nets = PairState {
+            online: take(&mut t, "online", &[n])?,
+            target: take(&mut t, "target", &[n])?,
+            adam_m: take(&mut t, "adam_m", &[n])?,
+            adam_v: take(&mut t, "adam_v", &[n])?,
+            adam_t: state.adam_t,
+        };
         if let Some(m) = state.replay {
             let d = self.obs_dim;
             let s = ReplayState {
@@ -418,6 +437,9 @@ impl Dqn {
             };
             self.replay.import(s).map_err(CheckpointError::Mismatch)?;
         }
+        self.nets
+            .set_state(nets)
+            .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
         self.env_steps = state.env_steps;
         self.trained_until = state.trained_until;
         self.targeted_until = state.targeted_until;
@@ -450,8 +472,7 @@ impl Learner for Dqn {
         } else {
             self.epsilon()
         };
-        self.online.forward(obs, n, &mut self.ws_online);
-        let q = self.ws_online.output(n);
+        let q = self.nets.forward(Which::Online, obs, n);
         for (i, a) in actions.iter_mut().enumerate().take(n) {
             *a = if eps > 0.0 && self.rng.random::<f64>() < eps {
                 self.rng.random_range(0..self.n_actions) as u8
@@ -499,14 +520,14 @@ impl Learner for Dqn {
             TargetUnit::Steps => {
                 while self.targeted_until + self.cfg.target_update <= self.env_steps {
                     self.targeted_until += self.cfg.target_update;
-                    self.target.params.copy_from_slice(&self.online.params);
+                    self.nets.sync_target();
                     self.target_copies += 1;
                 }
             }
             TargetUnit::Episodes => {
                 while self.targeted_episodes + self.cfg.target_update <= self.episodes {
                     self.targeted_episodes += self.cfg.target_update;
-                    self.target.params.copy_from_slice(&self.online.params);
+                    self.nets.sync_target();
                     self.target_copies += 1;
                 }
             }
@@ -558,7 +579,7 @@ mod tests {
             max_steps: 3_000_000,
             ..DqnConfig::default()
         };
-        let mut d = Dqn::new(3, 2, cfg, 0);
+        let mut d = Dqn::new(3, 2, cfg, 0).unwrap();
         d.env_steps = 1_500_000;
         assert_eq!(d.epsilon(), 0.01);
         // The second of two 1.5e6-step stages, as a new run: ε(0) = 1, ε(375 000) = 0.505.
@@ -587,7 +608,7 @@ mod tests {
             prioritized_replay: prioritized,
             ..DqnConfig::default()
         };
-        let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg, 7);
+        let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg, 7).unwrap();
         let greedy_right = |dqn: &mut Dqn| {
             (1..7)
                 .filter(|&cell| {
@@ -630,7 +651,7 @@ mod tests {
             target_update_unit: TargetUnit::Episodes,
             ..DqnConfig::default()
         };
-        let mut dqn = Dqn::new(3, 2, cfg, 1);
+        let mut dqn = Dqn::new(3, 2, cfg, 1).unwrap();
         let mut env = Chain::new(2, 3, 10);
         crate::learner::train(&mut dqn, &mut env, 300, 0, |_| {}).unwrap();
         assert!(dqn.episodes >= 30, "{}", dqn.episodes);

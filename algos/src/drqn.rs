@@ -11,6 +11,7 @@
 //! both nets unrolled once over o_0..o_T (o_{t+1} continues the state of o_t, where the
 //! reference re-unrolled the o′ sequence from a reset state).
 
+use crate::backend::{BackendConfig, BackendError, PairState, RecurrentPair, Which};
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
@@ -19,7 +20,7 @@ use crate::dqn::{argmax, Exploration};
 use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
-use crate::qnet::{huber, Adam, QNetConfig};
+use crate::qnet::{huber, QNetConfig};
 use crate::seqreplay::{SeqBatch, SeqReplayState, SequenceReplay, StartState, Step};
 use rand::{RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -57,6 +58,8 @@ pub struct DrqnConfig {
     /// threads for an update: with 2, the online and target unrolls run side by side (the
     /// result is the same for any value)
     pub threads: usize,
+    /// which implementation computes the networks (native CPU kernels or libtorch)
+    pub backend: BackendConfig,
 }
 
 impl Default for DrqnConfig {
@@ -78,6 +81,7 @@ impl Default for DrqnConfig {
             eps_end: 0.01,
             double_q: true,
             threads: 1,
+            backend: BackendConfig::default(),
         }
     }
 }
@@ -106,10 +110,8 @@ impl Pending {
 
 pub struct Drqn {
     pub cfg: DrqnConfig,
-    pub online: RecurrentQNet,
-    pub target: RecurrentQNet,
-    adam_lstm: Adam,
-    adam_head: Adam,
+    /// online and target networks with Adam, on the configured backend
+    nets: RecurrentPair,
     replay: SequenceReplay,
     rng: Xoshiro256PlusPlus,
     obs_dim: usize,
@@ -128,11 +130,7 @@ pub struct Drqn {
     last_loss: Option<f32>,
     last_q: Option<f32>,
     exploration: Exploration,
-    ws_act: Workspace,
-    ws_on: Workspace,
-    ws_tg: Workspace,
     batch: SeqBatch,
-    grad: Vec<f32>,
     d_q: Vec<f32>,
     s0: Vec<f32>,
     s_on: Vec<f32>,
@@ -140,7 +138,14 @@ pub struct Drqn {
 }
 
 impl Drqn {
-    pub fn new(obs_dim: usize, n_actions: usize, mut cfg: DrqnConfig, seed: u64) -> Self {
+    /// A learner whose networks are initialised from `seed` (the same first weights on every
+    /// backend); an error where the configured backend is not available.
+    pub fn new(
+        obs_dim: usize,
+        n_actions: usize,
+        mut cfg: DrqnConfig,
+        seed: u64,
+    ) -> Result<Self, BackendError> {
         cfg.net.inputs = obs_dim;
         cfg.net.outputs = n_actions;
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
@@ -153,12 +158,8 @@ impl Drqn {
             learning_rate: cfg.learning_rate,
             ..QNetConfig::default()
         };
-        Drqn {
-            adam_lstm: Adam::new(online.lstm.len(), &adam_cfg),
-            adam_head: Adam::new(online.head.params.len(), &adam_cfg),
-            target: online.clone(),
-            grad: vec![0.0; online.n_params()],
-            online,
+        Ok(Drqn {
+            nets: RecurrentPair::new(online, (&adam_cfg).into(), &cfg.backend)?,
             replay: SequenceReplay::new(cfg.buffer_size, obs_dim, state_dim),
             rng,
             obs_dim,
@@ -175,16 +176,28 @@ impl Drqn {
             last_loss: None,
             last_q: None,
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
-            ws_act: Workspace::default(),
-            ws_on: Workspace::default(),
-            ws_tg: Workspace::default(),
             batch: SeqBatch::default(),
             d_q: Vec::new(),
             s0: Vec::new(),
             s_on: Vec::new(),
             s_tg: Vec::new(),
             cfg,
-        }
+        })
+    }
+
+    /// A host copy of the online network (the greedy policy).
+    pub fn online(&self) -> RecurrentQNet {
+        self.nets.net(Which::Online)
+    }
+
+    /// A host copy of the target network.
+    pub fn target(&self) -> RecurrentQNet {
+        self.nets.net(Which::Target)
+    }
+
+    /// Replace the online network's parameters (flat: LSTM then head).
+    pub fn set_online(&mut self, params: &[f32]) -> Result<(), BackendError> {
+        self.nets.set_online(params)
     }
 
     fn hidden(&self) -> usize {
@@ -238,22 +251,21 @@ impl Drqn {
         self.s_on.clear();
         self.s_tg.clear();
         if k > 0 {
-            for (net, ws, s) in [
-                (&self.online, &mut self.ws_on, &mut self.s_on),
-                (&self.target, &mut self.ws_tg, &mut self.s_tg),
+            for (which, s) in [
+                (Which::Online, &mut self.s_on),
+                (Which::Target, &mut self.s_tg),
             ] {
-                net.warm(
+                let warm = self.nets.warm(
+                    which,
                     &self.batch.burn_obs,
                     k,
                     b,
                     &self.batch.burn_start,
                     h0,
                     c0,
-                    ws,
                 );
-                let (hh, cc) = ws.state(k, h);
-                s.extend_from_slice(hh);
-                s.extend_from_slice(cc);
+                s.extend_from_slice(warm.h);
+                s.extend_from_slice(warm.c);
             }
         } else {
             self.s_on.extend_from_slice(&self.s0);
@@ -262,17 +274,9 @@ impl Drqn {
         let obs = &self.batch.obs[..(t + 1) * b * self.obs_dim];
         let (th, tc) = self.s_tg.split_at(b * h);
         let (oh, oc) = self.s_on.split_at(b * h);
-        let (online, target) = (&self.online, &self.target);
-        let (ws_on, ws_tg) = (&mut self.ws_on, &mut self.ws_tg);
-        let mut unroll_target = || target.forward(obs, t + 1, b, th, tc, ws_tg);
-        let mut unroll_online = || online.forward(obs, t + 1, b, oh, oc, ws_on);
-        if self.cfg.threads > 1 {
-            rayon::join(unroll_target, unroll_online);
-        } else {
-            unroll_target();
-            unroll_online();
-        }
-        let (q_on, q_tg) = (self.ws_on.q(), self.ws_tg.q());
+        let (q_on, q_tg) =
+            self.nets
+                .forward_train(obs, t + 1, b, (oh, oc), (th, tc), self.cfg.threads);
         self.d_q.clear();
         self.d_q.resize((t + 1) * b * na, 0.0);
         let norm = 1.0 / (b * t) as f32;
@@ -301,11 +305,8 @@ impl Drqn {
                 n_real += 1.0;
             }
         }
-        self.online
-            .backward(&self.d_q, &mut self.ws_on, &mut self.grad);
-        let (gl, gh) = self.grad.split_at(self.online.lstm.len());
-        self.adam_lstm.step(&mut self.online.lstm, gl);
-        self.adam_head.step(&mut self.online.head.params, gh);
+        self.nets.backward(&self.d_q);
+        self.nets.step(None);
         self.last_q = Some(q_sum / n_real.max(1.0));
         loss
     }
@@ -351,15 +352,15 @@ impl Learner for Drqn {
             self.epsilon()
         };
         // The state advances on every query, explored or not (the reference's Flux.Recur).
-        Drqn::greedy_step(
-            &self.online,
-            obs,
-            n,
-            &mut self.h,
-            &mut self.c,
-            &mut self.ws_act,
-            actions,
-        );
+        let na = self.n_actions;
+        let step = self
+            .nets
+            .forward(Which::Online, obs, 1, n, &self.h[..n * h], &self.c[..n * h]);
+        for i in 0..n {
+            actions[i] = argmax(&step.q[i * na..(i + 1) * na]) as u8;
+        }
+        self.h[..n * h].copy_from_slice(step.h);
+        self.c[..n * h].copy_from_slice(step.c);
         for a in actions.iter_mut().take(n) {
             if eps > 0.0 && self.rng.random::<f64>() < eps {
                 *a = self.rng.random_range(0..self.n_actions) as u8;
@@ -419,7 +420,7 @@ impl Learner for Drqn {
         }
         while self.targeted_until + self.cfg.target_update <= self.env_steps {
             self.targeted_until += self.cfg.target_update;
-            self.target.clone_from(&self.online);
+            self.nets.sync_target();
         }
         if loss.is_some() {
             self.last_loss = loss;
@@ -456,14 +457,17 @@ impl Learner for Drqn {
         let mut put = |name: &str, v: &[f32]| {
             t.insert(name.into(), (vec![v.len()], v.to_vec()));
         };
-        put("online_lstm", &self.online.lstm);
-        put("online_head", &self.online.head.params);
-        put("target_lstm", &self.target.lstm);
-        put("target_head", &self.target.head.params);
-        put("adam_lstm_m", &self.adam_lstm.m);
-        put("adam_lstm_v", &self.adam_lstm.v);
-        put("adam_head_m", &self.adam_head.m);
-        put("adam_head_v", &self.adam_head.v);
+        // The file keeps LSTM and head apart (one Adam over both moves each the same).
+        let nets = self.nets.state();
+        let nl = self.nets.n_lstm();
+        put("online_lstm", &nets.online[..nl]);
+        put("online_head", &nets.online[nl..]);
+        put("target_lstm", &nets.target[..nl]);
+        put("target_head", &nets.target[nl..]);
+        put("adam_lstm_m", &nets.adam_m[..nl]);
+        put("adam_lstm_v", &nets.adam_v[..nl]);
+        put("adam_head_m", &nets.adam_m[nl..]);
+        put("adam_head_v", &nets.adam_v[nl..]);
         put("hidden_h", &self.h);
         put("hidden_c", &self.c);
         let replay = with_replay.then(|| {
@@ -488,8 +492,8 @@ impl Learner for Drqn {
         });
         let state = DrqnState {
             version: FORMAT_VERSION,
-            shape: self.online.shape.clone(),
-            adam_t: [self.adam_lstm.t, self.adam_head.t],
+            shape: self.nets.shape().clone(),
+            adam_t: [nets.adam_t, nets.adam_t],
             rng: self.rng.clone(),
             env_steps: self.env_steps,
             trained_until: self.trained_until,
@@ -508,22 +512,35 @@ impl Learner for Drqn {
 
     fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let s: DrqnState = read_json(&dir.join("drqn.json"))?;
-        if s.shape != self.online.shape {
+        if &s.shape != self.nets.shape() {
             return Err(CheckpointError::Mismatch(format!(
                 "recurrent network {:?}, this run has {:?}",
-                s.shape, self.online.shape
+                s.shape,
+                self.nets.shape()
+            )));
+        }
+        if s.adam_t[0] != s.adam_t[1] {
+            return Err(CheckpointError::Mismatch(format!(
+                "Adam steps {:?} of LSTM and head differ",
+                s.adam_t
             )));
         }
         let mut t = read_safetensors(&dir.join("drqn.safetensors"))?;
-        let (nl, nh) = (self.online.lstm.len(), self.online.head.params.len());
-        self.online.lstm = take(&mut t, "online_lstm", &[nl])?;
-        self.online.head.params = take(&mut t, "online_head", &[nh])?;
-        self.target.lstm = take(&mut t, "target_lstm", &[nl])?;
-        self.target.head.params = take(&mut t, "target_head", &[nh])?;
-        self.adam_lstm.m = take(&mut t, "adam_lstm_m", &[nl])?;
-        self.adam_lstm.v = take(&mut t, "adam_lstm_v", &[nl])?;
-        self.adam_head.m = take(&mut t, "adam_head_m", &[nh])?;
-        self.adam_head.v = take(&mut t, "adam_head_v", &[nh])?;
+        let nl = self.nets.n_lstm();
+        let nh = self.nets.n_params() - nl;
+        let mut both = |a: &str, b: &str| -> Result<Vec<f32>, CheckpointError> {
+            Ok([take(&mut t, a, &[nl])?, take(&mut t, b, &[nh])?].concat())
+        };
+        let nets = PairState {
+            online: both("online_lstm", "online_head")?,
+            target: both("target_lstm", "target_head")?,
+            adam_m: both("adam_lstm_m", "adam_head_m")?,
+            adam_v: both("adam_lstm_v", "adam_head_v")?,
+            adam_t: s.adam_t[0],
+        };
+        self.nets
+            .set_state(nets)
+            .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
         let n = t.get("hidden_h").map_or(0, |x| x.1.len());
         self.h = take(&mut t, "hidden_h", &[n])?;
         self.c = take(&mut t, "hidden_c", &[n])?;
@@ -553,8 +570,6 @@ impl Learner for Drqn {
             }
             self.pending = m.pending;
         }
-        self.adam_lstm.t = s.adam_t[0];
-        self.adam_head.t = s.adam_t[1];
         self.rng = s.rng;
         self.env_steps = s.env_steps;
         self.trained_until = s.trained_until;
@@ -643,7 +658,7 @@ mod tests {
     fn drqn_solves_the_memory_task_that_dqn_cannot() {
         let steps = 30_000;
         let mut env = Cue::new(8, 4);
-        let mut drqn = Drqn::new(env.obs_dim(), env.n_actions(), small(steps), 1);
+        let mut drqn = Drqn::new(env.obs_dim(), env.n_actions(), small(steps), 1).unwrap();
         train(&mut drqn, &mut env, steps, 7, |_| {}).unwrap();
         let drqn_score = greedy_score(&mut drqn, &mut env, 400);
         assert!(drqn_score > 0.9, "DRQN scores {drqn_score}");
@@ -656,7 +671,7 @@ mod tests {
             eps_fraction: 0.3,
             ..DqnConfig::default()
         };
-        let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg, 1);
+        let mut dqn = Dqn::new(env.obs_dim(), env.n_actions(), cfg, 1).unwrap();
         train(&mut dqn, &mut env, steps, 7, |_| {}).unwrap();
         let dqn_score = greedy_score(&mut dqn, &mut env, 400);
         // The cue is gone when the answer is due: a memoryless policy is at chance (0).
@@ -671,7 +686,7 @@ mod tests {
         cfg.burn_in = 2;
         let run = |stop: Option<u64>, resume: bool| -> Vec<f32> {
             let mut env = Cue::new(4, 3);
-            let mut l = Drqn::new(env.obs_dim(), env.n_actions(), cfg.clone(), 3);
+            let mut l = Drqn::new(env.obs_dim(), env.n_actions(), cfg.clone(), 3).unwrap();
             let mut trainer = if resume {
                 l.load(dir.path()).unwrap();
                 env.load_state(&std::fs::read(dir.path().join("env.json")).unwrap());
@@ -687,7 +702,7 @@ mod tests {
                     return Vec::new();
                 }
             }
-            l.online.lstm.clone()
+            l.online().lstm
         };
         let whole = run(None, false);
         run(Some(2000), false);
@@ -701,9 +716,10 @@ mod tests {
             let mut cfg = small(3000);
             cfg.threads = threads;
             let mut env = Cue::new(4, 3);
-            let mut l = Drqn::new(env.obs_dim(), env.n_actions(), cfg, 5);
+            let mut l = Drqn::new(env.obs_dim(), env.n_actions(), cfg, 5).unwrap();
             train(&mut l, &mut env, 3000, 1, |_| {}).unwrap();
-            (l.online.lstm.clone(), l.online.head.params.clone())
+            let net = l.online();
+            (net.lstm, net.head.params)
         };
         assert_eq!(run(1), run(2));
     }
@@ -711,15 +727,15 @@ mod tests {
     #[test]
     fn a_corrupt_checkpoint_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
-        let l = Drqn::new(3, 2, small(100), 0);
+        let l = Drqn::new(3, 2, small(100), 0).unwrap();
         l.save(dir.path(), false).unwrap();
         std::fs::write(dir.path().join("drqn.safetensors"), b"not a safetensors").unwrap();
-        let mut m = Drqn::new(3, 2, small(100), 0);
+        let mut m = Drqn::new(3, 2, small(100), 0).unwrap();
         assert!(m.load(dir.path()).is_err());
         let mut other = small(100);
         other.net.hidden = 8;
         l.save(dir.path(), false).unwrap();
-        let mut m = Drqn::new(3, 2, other, 0);
+        let mut m = Drqn::new(3, 2, other, 0).unwrap();
         let err = m.load(dir.path()).unwrap_err().to_string();
         assert!(err.contains("recurrent network"), "{err}");
     }

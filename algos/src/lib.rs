@@ -8,6 +8,8 @@
 // Index loops over parallel SoA columns read better than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
+pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod dqn;
 pub mod drqn;
@@ -20,4 +22,6 @@ pub mod qnet;
 pub mod replay;
 pub mod seqreplay;
 pub mod stats;
+#[cfg(feature = "tch")]
+pub mod tch_backend;
 pub mod testenv;

@@ -36,7 +36,7 @@ fn updates_and_greedy_actions_do_not_allocate() {
         train_freq: 1,
         ..DqnConfig::default()
     };
-    let mut dqn = Dqn::new(15, 7, cfg, 0);
+    let mut dqn = Dqn::new(15, 7, cfg, 0).unwrap();
     let mut out = EnvBatch::new(1, 15);
     let obs = vec![0.1f32; 15];
     let mut a = [0u8];
@@ -84,7 +84,7 @@ fn drqn_updates_and_actions_do_not_allocate() {
         start_state: coopmerge_algos::seqreplay::StartState::Stored,
         ..DrqnConfig::default()
     };
-    let mut drqn = Drqn::new(15, 7, cfg, 0);
+    let mut drqn = Drqn::new(15, 7, cfg, 0).unwrap();
     let mut out = EnvBatch::new(1, 15);
     let obs = vec![0.1f32; 15];
     let mut a = [0u8];

@@ -1,7 +1,7 @@
 //! `coopmerge bench env`: env-steps per second of either engine, random actions, autoreset on.
 
 use super::ScenarioArgs;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use coopmerge::action::N_ACTIONS;
 use coopmerge::par::Par;
@@ -23,6 +23,65 @@ enum BenchWhat {
     Env(EnvBench),
     /// MCTS-DPW decisions per second on dense traffic (MCTS (FO), 100 iterations, depth 40)
     Mcts(MctsBench),
+    /// Time of one learner update (DQN over an MLP, or DRQN over the LSTM) on a backend
+    Update(UpdateBench),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+enum NetKind {
+    /// Double DQN update with uniform replay over a 15-W1-W2-7 MLP
+    Mlp,
+    /// DRQN update of B windows of T steps over LSTM(15 -> H) -> 32 -> 7
+    Lstm,
+}
+
+#[derive(Args)]
+struct UpdateBench {
+    /// Q-network backend (tch needs a build with --features tch)
+    #[arg(long, default_value = "native", value_name = "native|tch")]
+    backend: coopmerge_algos::backend::BackendKind,
+    /// device of the tch backend
+    #[arg(long, default_value = "cpu", value_name = "cpu|cuda|auto")]
+    device: coopmerge_algos::backend::DeviceKind,
+    #[arg(long, value_enum, default_value_t = NetKind::Mlp)]
+    net: NetKind,
+    /// batch sizes (MLP: transitions; LSTM: windows), comma-separated
+    #[arg(long, value_delimiter = ',', default_value = "32,256,4096")]
+    batch: Vec<usize>,
+    /// MLP hidden widths, e.g. 64-32,256-256
+    #[arg(long, value_delimiter = ',', default_value = "64-32,256-256")]
+    widths: Vec<String>,
+    /// LSTM widths H, comma-separated
+    #[arg(long, value_delimiter = ',', default_value = "64")]
+    hidden: Vec<usize>,
+    /// LSTM window lengths T, comma-separated
+    #[arg(long, value_delimiter = ',', default_value = "8,40")]
+    trace_length: Vec<usize>,
+    /// timed updates per configuration (after a tenth as many untimed ones)
+    #[arg(long, default_value_t = 200)]
+    updates: usize,
+    /// threads: the native DRQN's side-by-side unrolls, or libtorch's CPU threads (0: its
+    /// default)
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// print one JSON object
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct UpdateRow {
+    net: NetKind,
+    batch: usize,
+    widths: Vec<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    trace_length: Option<usize>,
+    updates: usize,
+    median_us: f64,
+    mean_us: f64,
+    p90_us: f64,
+    updates_per_s: f64,
 }
 
 #[derive(Args)]
@@ -85,6 +144,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     match a.what {
         BenchWhat::Env(b) => env(b),
         BenchWhat::Mcts(b) => mcts(b),
+        BenchWhat::Update(b) => update(b),
     }
 }
 
@@ -212,6 +272,131 @@ fn mcts(b: MctsBench) -> Result<()> {
         println!("{report}");
     } else {
         println!("{} decisions in {seconds:.2} s on {} thread(s): {:.0} decisions/s, median {median_ms:.3} ms", times.len(), b.threads, times.len() as f64 / seconds);
+    }
+    Ok(())
+}
+
+fn update(b: UpdateBench) -> Result<()> {
+    use coopmerge_algos::backend::BackendConfig;
+    use coopmerge_algos::bench::{filled_dqn, filled_drqn, time_updates};
+    use coopmerge_algos::dqn::DqnConfig;
+    use coopmerge_algos::drqn::DrqnConfig;
+    use coopmerge_algos::lstm::RecurrentShape;
+    use coopmerge_algos::qnet::QNetConfig;
+    anyhow::ensure!(b.updates > 0, "--updates must be at least 1");
+    anyhow::ensure!(
+        b.batch.iter().all(|&x| x > 0),
+        "--batch sizes must be at least 1"
+    );
+    let backend = BackendConfig {
+        kind: b.backend,
+        device: b.device,
+        threads: if b.backend == coopmerge_algos::backend::BackendKind::Tch {
+            b.threads
+        } else {
+            0
+        },
+    };
+    let widths: Vec<Vec<usize>> = b
+        .widths
+        .iter()
+        .map(|w| {
+            w.split('-')
+                .map(|x| x.parse::<usize>().ok().filter(|&v| v > 0))
+                .collect::<Option<Vec<usize>>>()
+                .filter(|v| !v.is_empty())
+                .with_context(|| format!("--widths: `{w}` is not like 64-32"))
+        })
+        .collect::<Result<_>>()?;
+    let warmup = (b.updates / 10).max(1);
+    let row = |net, batch, widths: Vec<usize>, trace_length, times: Vec<f64>| {
+        let n = times.len();
+        let mean = times.iter().sum::<f64>() / n as f64;
+        UpdateRow {
+            net,
+            batch,
+            widths,
+            trace_length,
+            updates: n,
+            median_us: 1e6 * times[n / 2],
+            mean_us: 1e6 * mean,
+            p90_us: 1e6 * times[(n * 9 / 10).min(n - 1)],
+            updates_per_s: 1.0 / mean,
+        }
+    };
+    let mut rows = Vec::new();
+    match b.net {
+        NetKind::Mlp => {
+            for w in &widths {
+                for &batch in &b.batch {
+                    let mut sizes = vec![15];
+                    sizes.extend(w);
+                    sizes.push(7);
+                    let mut dqn = filled_dqn(DqnConfig {
+                        net: QNetConfig {
+                            sizes,
+                            ..QNetConfig::default()
+                        },
+                        batch_size: batch,
+                        prioritized_replay: false,
+                        double_q: true,
+                        backend: backend.clone(),
+                        ..DqnConfig::default()
+                    })?;
+                    let times = time_updates(&mut dqn, warmup, b.updates);
+                    rows.push(row(NetKind::Mlp, batch, w.clone(), None, times));
+                }
+            }
+        }
+        NetKind::Lstm => {
+            for &hidden in &b.hidden {
+                for &t in &b.trace_length {
+                    for &batch in &b.batch {
+                        let mut drqn = filled_drqn(DrqnConfig {
+                            net: RecurrentShape {
+                                hidden,
+                                ..RecurrentShape::default()
+                            },
+                            batch_size: batch,
+                            trace_length: t,
+                            threads: b.threads.max(1),
+                            backend: backend.clone(),
+                            ..DrqnConfig::default()
+                        })?;
+                        let times = time_updates(&mut drqn, warmup, b.updates);
+                        rows.push(row(NetKind::Lstm, batch, vec![hidden, 32], Some(t), times));
+                    }
+                }
+            }
+        }
+    }
+    if b.json {
+        let report = serde_json::json!({
+            "backend": b.backend, "device": b.device, "threads": b.threads,
+            "machine": super::machine_info(), "results": rows,
+        });
+        println!("{report}");
+    } else {
+        for r in &rows {
+            let t = r
+                .trace_length
+                .map(|t| format!(" T={t}"))
+                .unwrap_or_default();
+            println!(
+                "{:?} on {:?}, {} batch {}{t} widths {:?}: median {:.1} µs, mean {:.1} µs ({:.0} updates/s)",
+                b.backend,
+                b.device,
+                match r.net {
+                    NetKind::Mlp => "DQN/MLP",
+                    NetKind::Lstm => "DRQN/LSTM",
+                },
+                r.batch,
+                r.widths,
+                r.median_us,
+                r.mean_us,
+                r.updates_per_s
+            );
+        }
     }
     Ok(())
 }

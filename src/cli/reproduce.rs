@@ -779,20 +779,6 @@ fn csv(rows: &[Row]) -> String {
     s
 }
 
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores available")
-}
-
 /// The policy, episode index and frames of the figure episode: the first evaluation episode from
 /// `figure_episode` on in which the figure's policy (belief RL when it ran) reaches the goal.
 fn figure_episode(cfg: &ReproduceConfig, out: &Path) -> Result<(PolicyId, u64, Vec<Frame>)> {
@@ -836,7 +822,7 @@ fn report_stage(
         .into_iter()
         .map(|p| row_of(cfg, out, p))
         .collect::<Result<_>>()?;
-    let machine = machine();
+    let machine = super::machine_info();
     write_atomic(&out.join("results.csv"), csv(&rows).as_bytes())?;
     let stage_s: serde_json::Map<String, serde_json::Value> = timings
         .iter()

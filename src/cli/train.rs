@@ -137,6 +137,14 @@ pub struct TrainArgs {
     /// episodes of the final greedy evaluation (train.final_eval_episodes)
     #[arg(long)]
     eval_episodes: Option<usize>,
+    /// Q-network backend: native (CPU kernels, the default) or tch (libtorch; a build with
+    /// `--features tch`); sets dqn.backend.kind and drqn.backend.kind
+    #[arg(long, value_name = "native|tch")]
+    backend: Option<coopmerge_algos::backend::BackendKind>,
+    /// device of the tch backend: cpu, cuda or auto (CUDA where present); sets
+    /// dqn.backend.device and drqn.backend.device
+    #[arg(long, value_name = "cpu|cuda|auto")]
+    device: Option<coopmerge_algos::backend::DeviceKind>,
     /// run config (TOML with [train], [dqn] and [scenario] tables; unknown keys rejected)
     #[arg(long)]
     config: Option<PathBuf>,
@@ -195,6 +203,14 @@ impl RunConfig {
                 .map(|x| ("train.threads", toml::Value::Integer(x as i64))),
             a.eval_episodes
                 .map(|x| ("train.final_eval_episodes", toml::Value::Integer(x as i64))),
+            a.backend
+                .map(|x| ("dqn.backend.kind", toml::Value::try_from(x).unwrap())),
+            a.backend
+                .map(|x| ("drqn.backend.kind", toml::Value::try_from(x).unwrap())),
+            a.device
+                .map(|x| ("dqn.backend.device", toml::Value::try_from(x).unwrap())),
+            a.device
+                .map(|x| ("drqn.backend.device", toml::Value::try_from(x).unwrap())),
         ];
         for (k, v) in flags.into_iter().flatten() {
             set_key(&mut tree, k, &v.to_string())?;
@@ -305,22 +321,22 @@ enum Agent {
 }
 
 impl Agent {
-    fn new(cfg: &RunConfig, obs_dim: usize, n_actions: usize) -> Self {
+    fn new(cfg: &RunConfig, obs_dim: usize, n_actions: usize) -> Result<Self> {
         let seed = cfg.train.seed;
-        match cfg.train.algo {
+        Ok(match cfg.train.algo {
             Algo::Dqn | Algo::Ddqn => Agent::Dqn(Box::new(Dqn::new(
                 obs_dim,
                 n_actions,
                 cfg.dqn.clone(),
                 seed,
-            ))),
+            )?)),
             Algo::Drqn => Agent::Drqn(Box::new(Drqn::new(
                 obs_dim,
                 n_actions,
                 cfg.drqn.clone(),
                 seed,
-            ))),
-        }
+            )?)),
+        })
     }
 
     fn learner(&mut self) -> &mut dyn Learner {
@@ -354,28 +370,28 @@ impl Agent {
     /// The greedy policy's network as safetensors (the layout `eval --policy` loads).
     fn policy_bytes(&self) -> Vec<u8> {
         match self {
-            Agent::Dqn(d) => d.online.to_safetensors(),
-            Agent::Drqn(d) => d.online.to_safetensors(),
+            Agent::Dqn(d) => d.online().to_safetensors(),
+            Agent::Drqn(d) => d.online().to_safetensors(),
         }
     }
 
     /// The online network's parameters, flat (to keep the best-evaluated weights).
     fn params(&self) -> Vec<f32> {
         match self {
-            Agent::Dqn(d) => d.online.params.clone(),
-            Agent::Drqn(d) => [&d.online.lstm[..], &d.online.head.params[..]].concat(),
+            Agent::Dqn(d) => d.online().params,
+            Agent::Drqn(d) => {
+                let net = d.online();
+                [net.lstm, net.head.params].concat()
+            }
         }
     }
 
-    fn set_params(&mut self, p: &[f32]) {
+    fn set_params(&mut self, p: &[f32]) -> Result<()> {
         match self {
-            Agent::Dqn(d) => d.online.params.copy_from_slice(p),
-            Agent::Drqn(d) => {
-                let n = d.online.lstm.len();
-                d.online.lstm.copy_from_slice(&p[..n]);
-                d.online.head.params.copy_from_slice(&p[n..]);
-            }
+            Agent::Dqn(d) => d.set_online(p)?,
+            Agent::Drqn(d) => d.set_online(p)?,
         }
+        Ok(())
     }
 }
 
@@ -480,6 +496,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 .with_context(|| format!("--resume {}: no config.toml", dir.display()))?;
             let mut cfg: RunConfig =
                 toml::from_str(&text).with_context(|| format!("{}/config.toml", dir.display()))?;
+            // Checkpoints do not depend on the backend, so a run may continue on another one.
+            for backend in [&mut cfg.dqn.backend, &mut cfg.drqn.backend] {
+                backend.kind = a.backend.unwrap_or(backend.kind);
+                backend.device = a.device.unwrap_or(backend.device);
+            }
             cfg.finish()?;
             (cfg, dir.clone(), true)
         }
@@ -538,7 +559,7 @@ pub fn train_run(
 ) -> Result<serde_json::Value> {
     let t = cfg.train.clone();
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
-    let mut dqn = Agent::new(cfg, env.obs_dim(), env.n_actions());
+    let mut dqn = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
     let outcomes = env.outcomes();
     let mut state = LoopState {
         version: coopmerge_algos::checkpoint::FORMAT_VERSION,
@@ -693,7 +714,7 @@ pub fn train_run(
     save_checkpoint(dir, &dqn, &env, &state, t.checkpoint_replay)?;
     if let Some(best) = &state.best_params {
         // The reference restores the best-evaluated weights at the end (spec 9.2).
-        dqn.set_params(best);
+        dqn.set_params(best)?;
     }
     let policy_path = dir.join(POLICY_FILE);
     write_atomic(&policy_path, &dqn.policy_bytes())?;
