@@ -107,12 +107,7 @@ pub struct PairState {
 impl PairState {
     fn check(&self, n: usize) -> Result<(), BackendError> {
         for v in [&self.online, &self.target, &self.adam_m, &self.adam_v] {
-            if v.len() != n {
-                return Err(BackendError::Shape {
-                    expected: n,
-                    got: v.len(),
-                });
-            }
+            check_len(n, v.len())?;
         }
         Ok(())
     }
@@ -150,6 +145,14 @@ impl AdamConfig {
                 ..QNetConfig::default()
             },
         )
+    }
+}
+
+fn check_len(expected: usize, got: usize) -> Result<(), BackendError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(BackendError::Shape { expected, got })
     }
 }
 
@@ -317,12 +320,7 @@ impl MlpPair {
 
     /// Replace the online net's parameters (flat, native layout).
     pub fn set_online(&mut self, params: &[f32]) -> Result<(), BackendError> {
-        if params.len() != self.n_params() {
-            return Err(BackendError::Shape {
-                expected: self.n_params(),
-                got: params.len(),
-            });
-        }
+        check_len(self.n_params(), params.len())?;
         match self {
             MlpPair::Native(p) => p.online.params.copy_from_slice(params),
             #[cfg(feature = "tch")]
@@ -603,12 +601,7 @@ impl RecurrentPair {
 
     /// Replace the online net's parameters (flat: LSTM then head).
     pub fn set_online(&mut self, params: &[f32]) -> Result<(), BackendError> {
-        if params.len() != self.n_params() {
-            return Err(BackendError::Shape {
-                expected: self.n_params(),
-                got: params.len(),
-            });
-        }
+        check_len(self.n_params(), params.len())?;
         match self {
             RecurrentPair::Native(p) => {
                 let nl = p.online.lstm.len();

@@ -184,16 +184,97 @@ fn copy_into(dst: &mut Tensor, src: &[f32]) {
     tch::no_grad(|| dst.copy_(&to_device(src, &[src.len() as i64], device)));
 }
 
-/// Online and target MLPs on a libtorch device.
-pub struct TchMlpPair {
-    sizes: Vec<usize>,
-    offsets: Vec<usize>,
+/// What both tch networks share: the online net's flat parameters (a trainable leaf), the
+/// target copy and Adam's state on one device, the training forward's Q-values kept for the
+/// backward pass, and the last gradient.
+struct FlatPair {
     device: Device,
     online: Tensor,
     target: Tensor,
     adam: TchAdam,
-    train_out: Option<Tensor>,
+    train_q: Option<Tensor>,
     grad: Option<Tensor>,
+}
+
+impl FlatPair {
+    fn new(params: &[f32], adam: AdamConfig, device: Device) -> Self {
+        FlatPair {
+            device,
+            online: leaf(params, device),
+            target: to_device(params, &[params.len() as i64], device),
+            adam: TchAdam::new(params.len(), adam, device),
+            train_q: None,
+            grad: None,
+        }
+    }
+
+    fn numel(&self) -> usize {
+        self.online.numel()
+    }
+
+    fn tensor(&self, which: Which) -> &Tensor {
+        match which {
+            Which::Online => &self.online,
+            Which::Target => &self.target,
+        }
+    }
+
+    /// The gradient of the loss whose derivative with respect to the kept Q-values is `d_q`.
+    fn backward(&mut self, d_q: &[f32]) {
+        let q = self.train_q.take().expect("forward_train before backward");
+        let d = to_device(&d_q[..q.numel()], &q.size(), self.device);
+        // Σ d_q·Q has the gradient Σ d_q·∂Q/∂θ: the backward pass of the given derivative.
+        let surrogate = (q * d).sum(Kind::Float);
+        let mut g = Tensor::run_backward(&[surrogate], &[&self.online], false, false);
+        self.grad = g.pop();
+    }
+
+    fn step(&mut self, max_grad_norm: Option<f32>) {
+        let g = self.grad.take().expect("backward before step");
+        self.adam.step(&mut self.online, &g, max_grad_norm);
+        self.grad = Some(g);
+    }
+
+    fn grad(&self) -> Vec<f32> {
+        self.grad
+            .as_ref()
+            .map_or_else(|| vec![0.0; self.numel()], host)
+    }
+
+    fn sync_target(&mut self) {
+        tch::no_grad(|| self.target.copy_(&self.online));
+    }
+
+    fn host(&self, which: Which) -> Vec<f32> {
+        host(&self.tensor(which).detach())
+    }
+
+    fn set_online(&mut self, params: &[f32]) {
+        copy_into(&mut self.online, params);
+    }
+
+    fn state(&self) -> PairState {
+        PairState {
+            online: self.host(Which::Online),
+            target: self.host(Which::Target),
+            adam_m: host(&self.adam.m),
+            adam_v: host(&self.adam.v),
+            adam_t: self.adam.t,
+        }
+    }
+
+    fn set_state(&mut self, s: &PairState) {
+        copy_into(&mut self.online, &s.online);
+        copy_into(&mut self.target, &s.target);
+        self.adam.set(s, self.device);
+    }
+}
+
+/// Online and target MLPs on a libtorch device.
+pub struct TchMlpPair {
+    sizes: Vec<usize>,
+    offsets: Vec<usize>,
+    p: FlatPair,
     out: Vec<f32>,
 }
 
@@ -205,18 +286,13 @@ impl TchMlpPair {
         Ok(TchMlpPair {
             sizes: net.sizes.clone(),
             offsets,
-            device,
-            online: leaf(&net.params, device),
-            target: to_device(&net.params, &[n as i64], device),
-            adam: TchAdam::new(n, adam, device),
-            train_out: None,
-            grad: None,
+            p: FlatPair::new(&net.params, adam, device),
             out: Vec::new(),
         })
     }
 
     pub fn device(&self) -> Device {
-        self.device
+        self.p.device
     }
 
     pub fn sizes(&self) -> &[usize] {
@@ -224,84 +300,54 @@ impl TchMlpPair {
     }
 
     pub fn n_params(&self) -> usize {
-        self.online.numel()
+        self.p.numel()
     }
 
     pub fn forward(&mut self, which: Which, x: &[f32], b: usize, train: bool) -> &[f32] {
         let inp = self.sizes[0];
-        let x = to_device(&x[..b * inp], &[b as i64, inp as i64], self.device);
-        let q = match (which, train) {
-            (Which::Online, true) => {
-                let q = mlp_forward(&self.online, 0, &self.sizes, &self.offsets, &x);
-                self.train_out = Some(q.shallow_clone());
-                q
-            }
-            (Which::Online, false) => {
-                tch::no_grad(|| mlp_forward(&self.online, 0, &self.sizes, &self.offsets, &x))
-            }
-            (Which::Target, _) => {
-                tch::no_grad(|| mlp_forward(&self.target, 0, &self.sizes, &self.offsets, &x))
-            }
+        let x = to_device(&x[..b * inp], &[b as i64, inp as i64], self.p.device);
+        let flat = self.p.tensor(which);
+        let q = if train && which == Which::Online {
+            let q = mlp_forward(flat, 0, &self.sizes, &self.offsets, &x);
+            self.p.train_q = Some(q.shallow_clone());
+            q
+        } else {
+            tch::no_grad(|| mlp_forward(flat, 0, &self.sizes, &self.offsets, &x))
         };
         to_host(&q, &mut self.out);
         &self.out
     }
 
-    pub fn backward(&mut self, d_q: &[f32], b: usize) {
-        let out = self
-            .train_out
-            .take()
-            .expect("forward_train before backward");
-        let na = *self.sizes.last().unwrap();
-        let d = to_device(&d_q[..b * na], &[b as i64, na as i64], self.device);
-        // Σ d_q·Q has the gradient Σ d_q·∂Q/∂θ: the backward pass of the given derivative.
-        let surrogate = (out * d).sum(Kind::Float);
-        let mut g = Tensor::run_backward(&[surrogate], &[&self.online], false, false);
-        self.grad = g.pop();
+    pub fn backward(&mut self, d_q: &[f32], _b: usize) {
+        self.p.backward(d_q);
     }
 
     pub fn step(&mut self, max_grad_norm: Option<f32>) {
-        let g = self.grad.take().expect("backward before step");
-        self.adam.step(&mut self.online, &g, max_grad_norm);
-        self.grad = Some(g);
+        self.p.step(max_grad_norm);
     }
 
     pub fn grad(&self) -> Vec<f32> {
-        self.grad
-            .as_ref()
-            .map_or_else(|| vec![0.0; self.n_params()], host)
+        self.p.grad()
     }
 
     pub fn sync_target(&mut self) {
-        tch::no_grad(|| self.target.copy_(&self.online));
+        self.p.sync_target();
     }
 
     pub fn net(&self, which: Which) -> QNet {
-        let t = match which {
-            Which::Online => &self.online,
-            Which::Target => &self.target,
-        };
-        QNet::from_params(&self.sizes, host(&t.detach())).expect("the layout is the native one")
+        QNet::from_params(&self.sizes, self.p.host(which)).expect("the layout is the native one")
     }
 
     pub fn set_online(&mut self, params: &[f32]) {
-        copy_into(&mut self.online, params);
+        self.p.set_online(params);
     }
 
     pub fn state(&self) -> PairState {
-        PairState {
-            online: host(&self.online.detach()),
-            target: host(&self.target),
-            adam_m: host(&self.adam.m),
-            adam_v: host(&self.adam.v),
-            adam_t: self.adam.t,
-        }
+        self.p.state()
     }
 
     pub fn set_state(&mut self, s: &PairState) {
-        copy_into(&mut self.online, &s.online);
-        copy_into(&mut self.target, &s.target);
-        self.adam.set(s, self.device);
+        self.p.set_state(s);
     }
 }
 
@@ -311,12 +357,7 @@ pub struct TchRecurrentPair {
     head_sizes: Vec<usize>,
     head_offsets: Vec<usize>,
     n_lstm: usize,
-    device: Device,
-    online: Tensor,
-    target: Tensor,
-    adam: TchAdam,
-    train_q: Option<Tensor>,
-    grad: Option<Tensor>,
+    p: FlatPair,
     q: Vec<f32>,
     q_target: Vec<f32>,
     h: Vec<f32>,
@@ -337,12 +378,7 @@ impl TchRecurrentPair {
             head_sizes: net.head.sizes.clone(),
             head_offsets,
             n_lstm: net.lstm.len(),
-            device,
-            online: leaf(&flat, device),
-            target: to_device(&flat, &[flat.len() as i64], device),
-            adam: TchAdam::new(flat.len(), adam, device),
-            train_q: None,
-            grad: None,
+            p: FlatPair::new(&flat, adam, device),
             q: Vec::new(),
             q_target: Vec::new(),
             h: Vec::new(),
@@ -351,7 +387,7 @@ impl TchRecurrentPair {
     }
 
     pub fn device(&self) -> Device {
-        self.device
+        self.p.device
     }
 
     pub fn shape(&self) -> &RecurrentShape {
@@ -359,7 +395,7 @@ impl TchRecurrentPair {
     }
 
     pub fn n_params(&self) -> usize {
-        self.online.numel()
+        self.p.numel()
     }
 
     /// The LSTM over `x` [t x b x inputs] from (h0, c0); with `starts`, row r keeps (h0, c0)
@@ -381,7 +417,7 @@ impl TchRecurrentPair {
         let (ni, hd) = (self.shape.inputs as i64, self.shape.hidden as i64);
         let (ti, bi) = (t as i64, b as i64);
         let g4 = 4 * hd;
-        let dev = self.device;
+        let dev = self.p.device;
         let wx = flat.narrow(0, 0, ni * g4).view([ni, g4]);
         let wh = flat.narrow(0, ni * g4, hd * g4).view([hd, g4]);
         let bias = flat.narrow(0, (ni + hd) * g4, g4);
@@ -445,13 +481,6 @@ impl TchRecurrentPair {
         (q, h, c)
     }
 
-    fn net_tensor(&self, which: Which) -> &Tensor {
-        match which {
-            Which::Online => &self.online,
-            Which::Target => &self.target,
-        }
-    }
-
     #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &mut self,
@@ -462,9 +491,8 @@ impl TchRecurrentPair {
         h0: &[f32],
         c0: &[f32],
     ) -> Unroll<'_> {
-        let (q, h, c) = tch::no_grad(|| {
-            self.unroll(self.net_tensor(which), x, t, b, h0, c0, None, true, false)
-        });
+        let (q, h, c) =
+            tch::no_grad(|| self.unroll(self.p.tensor(which), x, t, b, h0, c0, None, true, false));
         to_host(&q.expect("head"), &mut self.q);
         to_host(&h, &mut self.h);
         to_host(&c, &mut self.c);
@@ -488,7 +516,7 @@ impl TchRecurrentPair {
     ) -> Unroll<'_> {
         let (_, h, c) = tch::no_grad(|| {
             self.unroll(
-                self.net_tensor(which),
+                self.p.tensor(which),
                 x,
                 t,
                 b,
@@ -518,7 +546,7 @@ impl TchRecurrentPair {
     ) -> (&[f32], &[f32]) {
         let (q_tg, _, _) = tch::no_grad(|| {
             self.unroll(
-                &self.target,
+                &self.p.target,
                 x,
                 t,
                 b,
@@ -530,7 +558,7 @@ impl TchRecurrentPair {
             )
         });
         let (q_on, _, _) = self.unroll(
-            &self.online,
+            &self.p.online,
             x,
             t,
             b,
@@ -543,58 +571,42 @@ impl TchRecurrentPair {
         let q_on = q_on.expect("head");
         to_host(&q_on, &mut self.q);
         to_host(&q_tg.expect("head"), &mut self.q_target);
-        self.train_q = Some(q_on);
+        self.p.train_q = Some(q_on);
         (&self.q, &self.q_target)
     }
 
     pub fn backward(&mut self, d_q: &[f32]) {
-        let q = self.train_q.take().expect("forward_train before backward");
-        let d = to_device(&d_q[..q.numel()], &q.size(), self.device);
-        let surrogate = (q * d).sum(Kind::Float);
-        let mut g = Tensor::run_backward(&[surrogate], &[&self.online], false, false);
-        self.grad = g.pop();
+        self.p.backward(d_q);
     }
 
     pub fn step(&mut self, max_grad_norm: Option<f32>) {
-        let g = self.grad.take().expect("backward before step");
-        self.adam.step(&mut self.online, &g, max_grad_norm);
-        self.grad = Some(g);
+        self.p.step(max_grad_norm);
     }
 
     pub fn grad(&self) -> Vec<f32> {
-        self.grad
-            .as_ref()
-            .map_or_else(|| vec![0.0; self.n_params()], host)
+        self.p.grad()
     }
 
     pub fn sync_target(&mut self) {
-        tch::no_grad(|| self.target.copy_(&self.online));
+        self.p.sync_target();
     }
 
     pub fn net(&self, which: Which) -> RecurrentQNet {
-        let flat = host(&self.net_tensor(which).detach());
+        let flat = self.p.host(which);
         let (lstm, head) = flat.split_at(self.n_lstm);
         RecurrentQNet::from_params(&self.shape, lstm.to_vec(), head.to_vec())
             .expect("the layout is the native one")
     }
 
     pub fn set_online(&mut self, params: &[f32]) {
-        copy_into(&mut self.online, params);
+        self.p.set_online(params);
     }
 
     pub fn state(&self) -> PairState {
-        PairState {
-            online: host(&self.online.detach()),
-            target: host(&self.target),
-            adam_m: host(&self.adam.m),
-            adam_v: host(&self.adam.v),
-            adam_t: self.adam.t,
-        }
+        self.p.state()
     }
 
     pub fn set_state(&mut self, s: &PairState) {
-        copy_into(&mut self.online, &s.online);
-        copy_into(&mut self.target, &s.target);
-        self.adam.set(s, self.device);
+        self.p.set_state(s);
     }
 }
