@@ -235,7 +235,7 @@ impl MlpPair {
         match self {
             MlpPair::Native(p) => p.online.params.len(),
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.n_params(),
+            MlpPair::Tch(p) => p.p.numel(),
         }
     }
 
@@ -272,7 +272,7 @@ impl MlpPair {
         match self {
             MlpPair::Native(p) => p.online.backward(d_q, b, &mut p.ws_online, &mut p.grad),
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.backward(d_q, b),
+            MlpPair::Tch(p) => p.p.backward(d_q),
         }
     }
 
@@ -284,7 +284,7 @@ impl MlpPair {
                 p.adam.step(&mut p.online.params, &p.grad);
             }
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.step(max_grad_norm),
+            MlpPair::Tch(p) => p.p.step(max_grad_norm),
         }
     }
 
@@ -293,7 +293,7 @@ impl MlpPair {
         match self {
             MlpPair::Native(p) => p.grad.clone(),
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.grad(),
+            MlpPair::Tch(p) => p.p.grad(),
         }
     }
 
@@ -302,7 +302,7 @@ impl MlpPair {
         match self {
             MlpPair::Native(p) => p.target.params.copy_from_slice(&p.online.params),
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.sync_target(),
+            MlpPair::Tch(p) => p.p.sync_target(),
         }
     }
 
@@ -324,7 +324,7 @@ impl MlpPair {
         match self {
             MlpPair::Native(p) => p.online.params.copy_from_slice(params),
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.set_online(params),
+            MlpPair::Tch(p) => p.p.set_online(params),
         }
         Ok(())
     }
@@ -339,7 +339,7 @@ impl MlpPair {
                 adam_t: p.adam.t,
             },
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.state(),
+            MlpPair::Tch(p) => p.p.state(),
         }
     }
 
@@ -354,7 +354,7 @@ impl MlpPair {
                 p.adam.t = s.adam_t;
             }
             #[cfg(feature = "tch")]
-            MlpPair::Tch(p) => p.set_state(&s),
+            MlpPair::Tch(p) => p.p.set_state(&s),
         }
         Ok(())
     }
@@ -460,7 +460,7 @@ impl RecurrentPair {
         match self {
             RecurrentPair::Native(p) => p.online.n_params(),
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.n_params(),
+            RecurrentPair::Tch(p) => p.p.numel(),
         }
     }
 
@@ -549,7 +549,7 @@ impl RecurrentPair {
         match self {
             RecurrentPair::Native(p) => p.online.backward(d_q, &mut p.ws_train, &mut p.grad),
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.backward(d_q),
+            RecurrentPair::Tch(p) => p.p.backward(d_q),
         }
     }
 
@@ -568,7 +568,7 @@ impl RecurrentPair {
                 p.online.head.params.copy_from_slice(&p.flat[nl..]);
             }
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.step(max_grad_norm),
+            RecurrentPair::Tch(p) => p.p.step(max_grad_norm),
         }
     }
 
@@ -576,7 +576,7 @@ impl RecurrentPair {
         match self {
             RecurrentPair::Native(p) => p.grad.clone(),
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.grad(),
+            RecurrentPair::Tch(p) => p.p.grad(),
         }
     }
 
@@ -584,7 +584,7 @@ impl RecurrentPair {
         match self {
             RecurrentPair::Native(p) => p.target.clone_from(&p.online),
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.sync_target(),
+            RecurrentPair::Tch(p) => p.p.sync_target(),
         }
     }
 
@@ -609,7 +609,7 @@ impl RecurrentPair {
                 p.online.head.params.copy_from_slice(&params[nl..]);
             }
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.set_online(params),
+            RecurrentPair::Tch(p) => p.p.set_online(params),
         }
         Ok(())
     }
@@ -627,7 +627,7 @@ impl RecurrentPair {
                 }
             }
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.state(),
+            RecurrentPair::Tch(p) => p.p.state(),
         }
     }
 
@@ -645,7 +645,7 @@ impl RecurrentPair {
                 p.adam.t = s.adam_t;
             }
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.set_state(&s),
+            RecurrentPair::Tch(p) => p.p.set_state(&s),
         }
         Ok(())
     }

@@ -187,7 +187,7 @@ fn copy_into(dst: &mut Tensor, src: &[f32]) {
 /// What both tch networks share: the online net's flat parameters (a trainable leaf), the
 /// target copy and Adam's state on one device, the training forward's Q-values kept for the
 /// backward pass, and the last gradient.
-struct FlatPair {
+pub(crate) struct FlatPair {
     device: Device,
     online: Tensor,
     target: Tensor,
@@ -208,7 +208,7 @@ impl FlatPair {
         }
     }
 
-    fn numel(&self) -> usize {
+    pub(crate) fn numel(&self) -> usize {
         self.online.numel()
     }
 
@@ -220,7 +220,7 @@ impl FlatPair {
     }
 
     /// The gradient of the loss whose derivative with respect to the kept Q-values is `d_q`.
-    fn backward(&mut self, d_q: &[f32]) {
+    pub(crate) fn backward(&mut self, d_q: &[f32]) {
         let q = self.train_q.take().expect("forward_train before backward");
         let d = to_device(&d_q[..q.numel()], &q.size(), self.device);
         // Σ d_q·Q has the gradient Σ d_q·∂Q/∂θ: the backward pass of the given derivative.
@@ -229,19 +229,19 @@ impl FlatPair {
         self.grad = g.pop();
     }
 
-    fn step(&mut self, max_grad_norm: Option<f32>) {
+    pub(crate) fn step(&mut self, max_grad_norm: Option<f32>) {
         let g = self.grad.take().expect("backward before step");
         self.adam.step(&mut self.online, &g, max_grad_norm);
         self.grad = Some(g);
     }
 
-    fn grad(&self) -> Vec<f32> {
+    pub(crate) fn grad(&self) -> Vec<f32> {
         self.grad
             .as_ref()
             .map_or_else(|| vec![0.0; self.numel()], host)
     }
 
-    fn sync_target(&mut self) {
+    pub(crate) fn sync_target(&mut self) {
         tch::no_grad(|| self.target.copy_(&self.online));
     }
 
@@ -249,11 +249,11 @@ impl FlatPair {
         host(&self.tensor(which).detach())
     }
 
-    fn set_online(&mut self, params: &[f32]) {
+    pub(crate) fn set_online(&mut self, params: &[f32]) {
         copy_into(&mut self.online, params);
     }
 
-    fn state(&self) -> PairState {
+    pub(crate) fn state(&self) -> PairState {
         PairState {
             online: self.host(Which::Online),
             target: self.host(Which::Target),
@@ -263,7 +263,7 @@ impl FlatPair {
         }
     }
 
-    fn set_state(&mut self, s: &PairState) {
+    pub(crate) fn set_state(&mut self, s: &PairState) {
         copy_into(&mut self.online, &s.online);
         copy_into(&mut self.target, &s.target);
         self.adam.set(s, self.device);
@@ -274,7 +274,7 @@ impl FlatPair {
 pub struct TchMlpPair {
     sizes: Vec<usize>,
     offsets: Vec<usize>,
-    p: FlatPair,
+    pub(crate) p: FlatPair,
     out: Vec<f32>,
 }
 
@@ -299,10 +299,6 @@ impl TchMlpPair {
         &self.sizes
     }
 
-    pub fn n_params(&self) -> usize {
-        self.p.numel()
-    }
-
     pub fn forward(&mut self, which: Which, x: &[f32], b: usize, train: bool) -> &[f32] {
         let inp = self.sizes[0];
         let x = to_device(&x[..b * inp], &[b as i64, inp as i64], self.p.device);
@@ -318,36 +314,8 @@ impl TchMlpPair {
         &self.out
     }
 
-    pub fn backward(&mut self, d_q: &[f32], _b: usize) {
-        self.p.backward(d_q);
-    }
-
-    pub fn step(&mut self, max_grad_norm: Option<f32>) {
-        self.p.step(max_grad_norm);
-    }
-
-    pub fn grad(&self) -> Vec<f32> {
-        self.p.grad()
-    }
-
-    pub fn sync_target(&mut self) {
-        self.p.sync_target();
-    }
-
     pub fn net(&self, which: Which) -> QNet {
         QNet::from_params(&self.sizes, self.p.host(which)).expect("the layout is the native one")
-    }
-
-    pub fn set_online(&mut self, params: &[f32]) {
-        self.p.set_online(params);
-    }
-
-    pub fn state(&self) -> PairState {
-        self.p.state()
-    }
-
-    pub fn set_state(&mut self, s: &PairState) {
-        self.p.set_state(s);
     }
 }
 
@@ -357,7 +325,7 @@ pub struct TchRecurrentPair {
     head_sizes: Vec<usize>,
     head_offsets: Vec<usize>,
     n_lstm: usize,
-    p: FlatPair,
+    pub(crate) p: FlatPair,
     q: Vec<f32>,
     q_target: Vec<f32>,
     h: Vec<f32>,
@@ -392,10 +360,6 @@ impl TchRecurrentPair {
 
     pub fn shape(&self) -> &RecurrentShape {
         &self.shape
-    }
-
-    pub fn n_params(&self) -> usize {
-        self.p.numel()
     }
 
     /// The LSTM over `x` [t x b x inputs] from (h0, c0); with `starts`, row r keeps (h0, c0)
@@ -575,38 +539,10 @@ impl TchRecurrentPair {
         (&self.q, &self.q_target)
     }
 
-    pub fn backward(&mut self, d_q: &[f32]) {
-        self.p.backward(d_q);
-    }
-
-    pub fn step(&mut self, max_grad_norm: Option<f32>) {
-        self.p.step(max_grad_norm);
-    }
-
-    pub fn grad(&self) -> Vec<f32> {
-        self.p.grad()
-    }
-
-    pub fn sync_target(&mut self) {
-        self.p.sync_target();
-    }
-
     pub fn net(&self, which: Which) -> RecurrentQNet {
         let flat = self.p.host(which);
         let (lstm, head) = flat.split_at(self.n_lstm);
         RecurrentQNet::from_params(&self.shape, lstm.to_vec(), head.to_vec())
             .expect("the layout is the native one")
-    }
-
-    pub fn set_online(&mut self, params: &[f32]) {
-        self.p.set_online(params);
-    }
-
-    pub fn state(&self) -> PairState {
-        self.p.state()
-    }
-
-    pub fn set_state(&mut self, s: &PairState) {
-        self.p.set_state(s);
     }
 }
