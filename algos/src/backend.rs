@@ -656,31 +656,32 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    /// The error of building a small MLP pair on `cfg`.
+    fn refusal(cfg: BackendConfig) -> String {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        MlpPair::init(&[3, 4, 2], &mut rng, (&QNetConfig::default()).into(), &cfg)
+            .err()
+            .expect("refused")
+            .to_string()
+    }
+
     #[test]
     fn the_native_backend_refuses_a_gpu_device() {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let cfg = BackendConfig {
+        let err = refusal(BackendConfig {
             device: DeviceKind::Cuda,
             ..BackendConfig::default()
-        };
-        let err = MlpPair::init(&[3, 4, 2], &mut rng, (&QNetConfig::default()).into(), &cfg)
-            .err()
-            .expect("refused");
-        assert!(err.to_string().contains("CPU only"), "{err}");
+        });
+        assert!(err.contains("CPU only"), "{err}");
     }
 
     #[cfg(not(feature = "tch"))]
     #[test]
     fn asking_for_tch_without_the_feature_says_how_to_get_it() {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let cfg = BackendConfig {
+        let err = refusal(BackendConfig {
             kind: BackendKind::Tch,
             ..BackendConfig::default()
-        };
-        let err = MlpPair::init(&[3, 4, 2], &mut rng, (&QNetConfig::default()).into(), &cfg)
-            .err()
-            .expect("refused");
-        assert!(err.to_string().contains("--features tch"), "{err}");
+        });
+        assert!(err.contains("--features tch"), "{err}");
     }
 
     #[test]
