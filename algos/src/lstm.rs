@@ -95,6 +95,60 @@ pub fn gate_activation(v: f32, cell_gate: bool) -> f32 {
     (if cell_gate { tanh8(x) } else { sigmoid8(x) }).to_array()[0]
 }
 
+/// One row of one LSTM step: the gate pre-activations `z` [4H] (replaced by the activations,
+/// which the backward pass reads), the previous cell, and the new cell, tanh(cell) and output.
+struct CellRow<'a> {
+    z: &'a mut [f32],
+    c_prev: &'a [f32],
+    c: &'a mut [f32],
+    tanh_c: &'a mut [f32],
+    h: &'a mut [f32],
+}
+
+/// The cell gate by gate, for any width: z += b; i, f, o logistic and g tanh over each gate's
+/// block; c = f·c_prev + i·g; h = o·tanh(c).
+fn cell_by_gate(r: CellRow<'_>, bias: &[f32]) {
+    let hd = r.c.len();
+    for (zk, &bk) in r.z.iter_mut().zip(bias) {
+        *zk += bk;
+    }
+    map8(&mut r.z[..2 * hd], sigmoid8);
+    map8(&mut r.z[2 * hd..3 * hd], tanh8);
+    map8(&mut r.z[3 * hd..], sigmoid8);
+    for j in 0..hd {
+        r.c[j] = r.z[hd + j] * r.c_prev[j] + r.z[j] * r.z[2 * hd + j];
+    }
+    r.tanh_c.copy_from_slice(r.c);
+    map8(r.tanh_c, tanh8);
+    for j in 0..hd {
+        r.h[j] = r.z[3 * hd + j] * r.tanh_c[j];
+    }
+}
+
+/// `cell_by_gate` for widths that are a multiple of 8, in one pass of 8 lanes: the same
+/// operations in the same order on every value, so the same bits, with a quarter of the passes
+/// over the row (this loop was a quarter of a DRQN update).
+fn cell_fused(r: CellRow<'_>, bias: &[f32]) {
+    let hd = r.c.len();
+    let load = |v: &[f32], o: usize| f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8"));
+    let store = |v: &mut [f32], o: usize, x: f32x8| v[o..o + 8].copy_from_slice(&x.to_array());
+    for j in (0..hd).step_by(8) {
+        let i = sigmoid8(load(r.z, j) + load(bias, j));
+        let f = sigmoid8(load(r.z, hd + j) + load(bias, hd + j));
+        let g = tanh8(load(r.z, 2 * hd + j) + load(bias, 2 * hd + j));
+        let o = sigmoid8(load(r.z, 3 * hd + j) + load(bias, 3 * hd + j));
+        store(r.z, j, i);
+        store(r.z, hd + j, f);
+        store(r.z, 2 * hd + j, g);
+        store(r.z, 3 * hd + j, o);
+        let c = f * load(r.c_prev, j) + i * g;
+        let tc = tanh8(c);
+        store(r.c, j, c);
+        store(r.tanh_c, j, tc);
+        store(r.h, j, o * tc);
+    }
+}
+
 fn matmul(out: MatMut<'_, f32>, accum: Accum, a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
     faer::linalg::matmul::matmul(out, accum, a, b, 1.0f32, Par::Seq);
 }
@@ -216,25 +270,17 @@ impl RecurrentQNet {
             let (cprev, cnext) = ws.c[s * b * h..(s + 2) * b * h].split_at_mut(b * h);
             let tc = &mut ws.tanh_c[s * b * h..(s + 1) * b * h];
             for r in 0..b {
-                let zr = &mut z[r * g4..(r + 1) * g4];
-                for (zk, &bk) in zr.iter_mut().zip(bias) {
-                    *zk += bk;
-                }
-                // Gates i, f: logistic; g: tanh; o: logistic (the SIMD activations are the
-                // step's cost, not the products).
-                map8(&mut zr[..2 * h], sigmoid8);
-                map8(&mut zr[2 * h..3 * h], tanh8);
-                map8(&mut zr[3 * h..], sigmoid8);
-                let (cp, cn) = (&cprev[r * h..(r + 1) * h], &mut cnext[r * h..(r + 1) * h]);
-                for j in 0..h {
-                    cn[j] = zr[h + j] * cp[j] + zr[j] * zr[2 * h + j];
-                }
-                let tcr = &mut tc[r * h..(r + 1) * h];
-                tcr.copy_from_slice(cn);
-                map8(tcr, tanh8);
-                let hn = &mut hnext[r * h..(r + 1) * h];
-                for j in 0..h {
-                    hn[j] = zr[3 * h + j] * tcr[j];
+                let rows = CellRow {
+                    z: &mut z[r * g4..(r + 1) * g4],
+                    c_prev: &cprev[r * h..(r + 1) * h],
+                    c: &mut cnext[r * h..(r + 1) * h],
+                    tanh_c: &mut tc[r * h..(r + 1) * h],
+                    h: &mut hnext[r * h..(r + 1) * h],
+                };
+                if h % 8 == 0 {
+                    cell_fused(rows, bias);
+                } else {
+                    cell_by_gate(rows, bias);
                 }
                 if starts.is_some_and(|st| st[r] > s) {
                     hnext[r * h..(r + 1) * h].copy_from_slice(&h0[r * h..(r + 1) * h]);
@@ -626,6 +672,37 @@ mod tests {
             map8(&mut tail, sigmoid8);
             assert_eq!((block[5], tail[2]), (s, s));
         }
+    }
+
+    #[test]
+    fn the_fused_cell_gives_the_bits_of_the_gate_by_gate_cell() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
+        let hd = 64;
+        let mut v =
+            |n: usize, a: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-a..a)).collect() };
+        let (z, bias, c_prev) = (v(4 * hd, 6.0), v(4 * hd, 1.0), v(hd, 3.0));
+        let run = |fused: bool| {
+            let mut z = z.clone();
+            let (mut c, mut tc, mut h) = (vec![0.0; hd], vec![0.0; hd], vec![0.0; hd]);
+            let row = CellRow {
+                z: &mut z,
+                c_prev: &c_prev,
+                c: &mut c,
+                tanh_c: &mut tc,
+                h: &mut h,
+            };
+            if fused {
+                cell_fused(row, &bias);
+            } else {
+                cell_by_gate(row, &bias);
+            }
+            [z, c, tc, h]
+                .concat()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<u32>>()
+        };
+        assert_eq!(run(true), run(false));
     }
 
     #[test]
