@@ -96,7 +96,8 @@ fn a_tch_run_trains_and_writes_an_evaluable_policy() {
     let dir = tempfile::tempdir().unwrap();
     for algo in ["ddqn", "drqn"] {
         let run = dir.path().join(algo);
-        ok(&tiny_train(algo, run.to_str().unwrap(), "tch"));
+        let out = ok(&tiny_train(algo, run.to_str().unwrap(), "tch"));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("networks on libtorch Cpu"));
         let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
         assert!(config.contains("kind = \"tch\""), "{config}");
         let p = run.join("policy.safetensors");
@@ -157,6 +158,7 @@ fn bench_update_reports_json_for_both_nets() {
         ]);
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(v["backend"], "tch");
+        assert_eq!(v["placement"], "libtorch Cpu");
         let r = &v["results"][0];
         assert_eq!(r["batch"], 8);
         assert!(r["median_us"].as_f64().unwrap() > 0.0, "{v}");

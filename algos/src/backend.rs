@@ -223,6 +223,15 @@ impl MlpPair {
         MlpPair::new(QNet::new(sizes, rng), adam, backend)
     }
 
+    /// Where the networks run: `native` or `libtorch <device>` (what `auto` chose).
+    pub fn placement(&self) -> String {
+        match self {
+            MlpPair::Native(_) => "native".into(),
+            #[cfg(feature = "tch")]
+            MlpPair::Tch(p) => format!("libtorch {:?}", p.device()),
+        }
+    }
+
     pub fn sizes(&self) -> &[usize] {
         match self {
             MlpPair::Native(p) => &p.online.sizes,
@@ -439,6 +448,15 @@ impl RecurrentPair {
                 let _ = (net, adam);
                 Err(BackendError::NotBuilt)
             }
+        }
+    }
+
+    /// Where the networks run: `native` or `libtorch <device>` (what `auto` chose).
+    pub fn placement(&self) -> String {
+        match self {
+            RecurrentPair::Native(_) => "native".into(),
+            #[cfg(feature = "tch")]
+            RecurrentPair::Tch(p) => format!("libtorch {:?}", p.device()),
         }
     }
 

@@ -218,6 +218,11 @@ impl Dqn {
         })
     }
 
+    /// Where the networks run: `native` or `libtorch <device>`.
+    pub fn placement(&self) -> String {
+        self.nets.placement()
+    }
+
     /// A host copy of the online network (the greedy policy).
     pub fn online(&self) -> QNet {
         self.nets.net(Which::Online)

@@ -185,6 +185,11 @@ impl Drqn {
         })
     }
 
+    /// Where the networks run: `native` or `libtorch <device>`.
+    pub fn placement(&self) -> String {
+        self.nets.placement()
+    }
+
     /// A host copy of the online network (the greedy policy).
     pub fn online(&self) -> RecurrentQNet {
         self.nets.net(Which::Online)

@@ -325,6 +325,7 @@ fn update(b: UpdateBench) -> Result<()> {
         }
     };
     let mut rows = Vec::new();
+    let mut placement = String::new();
     match b.net {
         NetKind::Mlp => {
             for w in &widths {
@@ -343,6 +344,7 @@ fn update(b: UpdateBench) -> Result<()> {
                         backend: backend.clone(),
                         ..DqnConfig::default()
                     })?;
+                    placement = dqn.placement();
                     let times = time_updates(&mut dqn, warmup, b.updates);
                     rows.push(row(NetKind::Mlp, batch, w.clone(), None, times));
                 }
@@ -363,6 +365,7 @@ fn update(b: UpdateBench) -> Result<()> {
                             backend: backend.clone(),
                             ..DrqnConfig::default()
                         })?;
+                        placement = drqn.placement();
                         let times = time_updates(&mut drqn, warmup, b.updates);
                         rows.push(row(NetKind::Lstm, batch, vec![hidden, 32], Some(t), times));
                     }
@@ -372,7 +375,7 @@ fn update(b: UpdateBench) -> Result<()> {
     }
     if b.json {
         let report = serde_json::json!({
-            "backend": b.backend, "device": b.device, "threads": b.threads,
+            "backend": b.backend, "device": b.device, "placement": placement, "threads": b.threads,
             "machine": super::machine_info(), "results": rows,
         });
         println!("{report}");

@@ -560,6 +560,13 @@ pub fn train_run(
     let t = cfg.train.clone();
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
     let mut dqn = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
+    let placement = match &dqn {
+        Agent::Dqn(d) => d.placement(),
+        Agent::Drqn(d) => d.placement(),
+    };
+    if placement != "native" {
+        eprintln!("networks on {placement}");
+    }
     let outcomes = env.outcomes();
     let mut state = LoopState {
         version: coopmerge_algos::checkpoint::FORMAT_VERSION,
