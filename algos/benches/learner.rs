@@ -34,11 +34,8 @@ fn update(c: &mut Criterion) {
     let obs = vec![0.1f32; 15];
     g.throughput(Throughput::Elements(1));
     g.bench_function("update_batch32", |b| {
-        b.iter(|| {
-            // One more transition makes exactly one update due.
-            dqn.observe(&obs, &[3], &out);
-            black_box(dqn.update())
-        })
+        // One more transition makes exactly one update due.
+        b.iter(|| black_box(one_update(&mut dqn, &out, &obs)))
     });
     out.obs.fill(0.0);
     let mut a = [0u8];
@@ -182,10 +179,7 @@ fn drqn_update(c: &mut Criterion) {
                 format!("{name}_update_b32_t{t}_h64")
             };
             g.bench_function(label, |b| {
-                b.iter(|| {
-                    drqn.observe(&obs, &[3], &out);
-                    black_box(drqn.update())
-                })
+                b.iter(|| black_box(one_update(&mut drqn, &out, &obs)))
             });
         }
     }

@@ -148,6 +148,14 @@ impl AdamConfig {
     }
 }
 
+/// The native backend has no device but the CPU.
+fn native_on_cpu(backend: &BackendConfig) -> Result<(), BackendError> {
+    match backend.device {
+        DeviceKind::Cpu => Ok(()),
+        other => Err(BackendError::NativeDevice(other)),
+    }
+}
+
 fn check_len(expected: usize, got: usize) -> Result<(), BackendError> {
     if expected == got {
         Ok(())
@@ -188,9 +196,7 @@ impl MlpPair {
     pub fn new(net: QNet, adam: AdamConfig, backend: &BackendConfig) -> Result<Self, BackendError> {
         match backend.kind {
             BackendKind::Native => {
-                if backend.device != DeviceKind::Cpu {
-                    return Err(BackendError::NativeDevice(backend.device));
-                }
+                native_on_cpu(backend)?;
                 let n = net.params.len();
                 Ok(MlpPair::Native(Box::new(NativeMlpPair {
                     target: net.clone(),
@@ -424,9 +430,7 @@ impl RecurrentPair {
     ) -> Result<Self, BackendError> {
         match backend.kind {
             BackendKind::Native => {
-                if backend.device != DeviceKind::Cpu {
-                    return Err(BackendError::NativeDevice(backend.device));
-                }
+                native_on_cpu(backend)?;
                 let n = net.n_params();
                 Ok(RecurrentPair::Native(Box::new(NativeRecurrentPair {
                     target: net.clone(),

@@ -11,7 +11,7 @@
 //! both nets unrolled once over o_0..o_T (o_{t+1} continues the state of o_t, where the
 //! reference re-unrolled the o′ sequence from a reset state).
 
-use crate::backend::{BackendConfig, BackendError, PairState, RecurrentPair, Which};
+use crate::backend::{BackendConfig, BackendError, PairState, RecurrentPair, Unroll, Which};
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
@@ -327,17 +327,31 @@ impl Drqn {
         ws: &mut Workspace,
         actions: &mut [u8],
     ) {
-        let hd = net.shape.hidden;
         net.forward(obs, 1, n, h, c, ws);
-        let na = net.shape.outputs;
-        let q = ws.q();
-        for i in 0..n {
-            actions[i] = argmax(&q[i * na..(i + 1) * na]) as u8;
-        }
-        let (hn, cn) = ws.state(1, hd);
-        h[..n * hd].copy_from_slice(hn);
-        c[..n * hd].copy_from_slice(cn);
+        let (hn, cn) = ws.state(1, net.shape.hidden);
+        let step = Unroll {
+            q: ws.q(),
+            h: hn,
+            c: cn,
+        };
+        greedy_and_advance(step, net.shape.outputs, h, c, &mut actions[..n]);
     }
+}
+
+/// The greedy action of each of the `actions.len()` rows of a one-step unroll, and the state
+/// (`h`, `c` [n x H]) advanced to the unroll's end.
+fn greedy_and_advance(
+    step: Unroll<'_>,
+    n_actions: usize,
+    h: &mut [f32],
+    c: &mut [f32],
+    actions: &mut [u8],
+) {
+    for (i, a) in actions.iter_mut().enumerate() {
+        *a = argmax(&step.q[i * n_actions..(i + 1) * n_actions]) as u8;
+    }
+    h[..step.h.len()].copy_from_slice(step.h);
+    c[..step.c.len()].copy_from_slice(step.c);
 }
 
 impl Learner for Drqn {
@@ -357,15 +371,16 @@ impl Learner for Drqn {
             self.epsilon()
         };
         // The state advances on every query, explored or not (the reference's Flux.Recur).
-        let na = self.n_actions;
         let step = self
             .nets
             .forward(Which::Online, obs, 1, n, &self.h[..n * h], &self.c[..n * h]);
-        for i in 0..n {
-            actions[i] = argmax(&step.q[i * na..(i + 1) * na]) as u8;
-        }
-        self.h[..n * h].copy_from_slice(step.h);
-        self.c[..n * h].copy_from_slice(step.c);
+        greedy_and_advance(
+            step,
+            self.n_actions,
+            &mut self.h,
+            &mut self.c,
+            &mut actions[..n],
+        );
         for a in actions.iter_mut().take(n) {
             if eps > 0.0 && self.rng.random::<f64>() < eps {
                 *a = self.rng.random_range(0..self.n_actions) as u8;

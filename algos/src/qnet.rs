@@ -79,6 +79,12 @@ impl QNet {
         })
     }
 
+    /// Start of each layer's weights in `params` (its bias follows them): the flat layout that
+    /// other backends view the same parameters through.
+    pub fn offsets(&self) -> &[usize] {
+        &self.offsets
+    }
+
     pub fn n_layers(&self) -> usize {
         self.sizes.len() - 1
     }

@@ -89,17 +89,6 @@ fn host(t: &Tensor) -> Vec<f32> {
     v
 }
 
-/// Layer start offsets of an MLP in the flat layout (each layer: W [in x out], then b [out]).
-fn mlp_offsets(sizes: &[usize]) -> (Vec<usize>, usize) {
-    let mut offsets = Vec::new();
-    let mut n = 0;
-    for w in sizes.windows(2) {
-        offsets.push(n);
-        n += w[0] * w[1] + w[1];
-    }
-    (offsets, n)
-}
-
 /// An MLP on `x` [b x inputs] whose parameters are `flat` from `base` on: ReLU between
 /// layers, identity output.
 fn mlp_forward(
@@ -281,11 +270,9 @@ pub struct TchMlpPair {
 impl TchMlpPair {
     pub fn new(net: &QNet, adam: AdamConfig, cfg: &BackendConfig) -> Result<Self, BackendError> {
         let device = device(cfg)?;
-        let (offsets, n) = mlp_offsets(&net.sizes);
-        debug_assert_eq!(n, net.params.len());
         Ok(TchMlpPair {
             sizes: net.sizes.clone(),
-            offsets,
+            offsets: net.offsets().to_vec(),
             p: FlatPair::new(&net.params, adam, device),
             out: Vec::new(),
         })
@@ -340,11 +327,10 @@ impl TchRecurrentPair {
     ) -> Result<Self, BackendError> {
         let device = device(cfg)?;
         let flat = [&net.lstm[..], &net.head.params[..]].concat();
-        let (head_offsets, _) = mlp_offsets(&net.head.sizes);
         Ok(TchRecurrentPair {
             shape: net.shape.clone(),
             head_sizes: net.head.sizes.clone(),
-            head_offsets,
+            head_offsets: net.head.offsets().to_vec(),
             n_lstm: net.lstm.len(),
             p: FlatPair::new(&flat, adam, device),
             q: Vec::new(),
