@@ -2,14 +2,8 @@
 //! ablation.md, every run on the same evaluation states, a rerun keeps finished runs, and bad
 //! grids are refused by name.
 
-use std::process::Command;
-
-fn coopmerge(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
-        .args(args)
-        .output()
-        .expect("run coopmerge")
-}
+mod common;
+use common::coopmerge;
 
 const GRID: &str = r#"
 [ablation]

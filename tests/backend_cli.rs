@@ -3,25 +3,10 @@
 //! `source .libtorch.env`) a libtorch run trains, writes the usual files and an `eval`-able
 //! policy, continues a native checkpoint, and `bench update` reports JSON.
 
-use std::process::Command;
-
-fn coopmerge(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
-        .args(args)
-        .output()
-        .expect("run coopmerge")
-}
-
+mod common;
+use common::coopmerge;
 #[cfg(feature = "tch")]
-fn ok(args: &[&str]) -> std::process::Output {
-    let out = coopmerge(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+use common::ok;
 
 fn tiny_train<'a>(algo: &'a str, run: &'a str, backend: &'a str) -> Vec<&'a str> {
     vec![

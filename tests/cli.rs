@@ -1,22 +1,8 @@
 //! The `coopmerge` command line: rollout JSON lines, eval JSON and its thread independence,
 //! bench JSON, clear errors on bad files, `--help` everywhere.
 
-use std::process::Command;
-
-fn coopmerge(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
-        .args(args)
-        .output()
-        .expect("run coopmerge")
-}
-
-/// Run `args`, expect a failure whose message mentions `needle`.
-fn fails_with(args: &[&str], needle: &str) {
-    let out = coopmerge(args);
-    assert!(!out.status.success(), "{args:?} should fail");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains(needle), "{args:?}: `{needle}` not in {err}");
-}
+mod common;
+use common::{coopmerge, fails_with};
 
 fn t3_scene(dir: &std::path::Path) -> std::path::PathBuf {
     let p = dir.join("t3.json");

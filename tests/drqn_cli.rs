@@ -1,24 +1,8 @@
 //! `coopmerge train --algo drqn`: a recurrent run writes the same outputs as DQN, its policy
 //! (LSTM tensors first) is a valid `eval --policy`, and a resumed run ends with the same network.
 
-use std::process::Command;
-
-fn coopmerge(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
-        .args(args)
-        .output()
-        .expect("run coopmerge")
-}
-
-fn ok(args: &[&str]) -> std::process::Output {
-    let out = coopmerge(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+mod common;
+use common::ok;
 
 /// A tiny recurrent run: 4 envs, windows of 4 steps, 4 per batch.
 fn tiny(run: &str, obs: &str) -> Vec<String> {

@@ -3,24 +3,8 @@
 //! or a bad key, and renders of a scene and of a run's episode.
 
 use std::path::Path;
-use std::process::Command;
-
-fn coopmerge(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_coopmerge"))
-        .args(args)
-        .output()
-        .expect("run coopmerge")
-}
-
-fn ok(args: &[&str]) -> std::process::Output {
-    let out = coopmerge(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+mod common;
+use common::{coopmerge, ok};
 
 /// A budget of seconds: 3000 training steps, 6 episodes, planners of 4 iterations.
 const TINY: [&str; 10] = [
