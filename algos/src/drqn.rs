@@ -55,7 +55,8 @@ pub struct DrqnConfig {
     pub eps_fraction: f64,
     pub eps_end: f64,
     pub double_q: bool,
-    /// threads for an update: with 2, the online and target unrolls run side by side (the
+    /// threads for an update: with 2, the online and target unrolls run side by side, then the
+    /// two halves of the batch through BPTT (the
     /// result is the same for any value)
     pub threads: usize,
     /// which implementation computes the networks (native CPU kernels or libtorch)
@@ -310,7 +311,7 @@ impl Drqn {
                 n_real += 1.0;
             }
         }
-        self.nets.backward(&self.d_q);
+        self.nets.backward(&self.d_q, self.cfg.threads);
         self.nets.step(None);
         self.last_q = Some(q_sum / n_real.max(1.0));
         loss

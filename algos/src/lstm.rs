@@ -46,16 +46,30 @@ pub struct RecurrentQNet {
 /// e^x on 8 lanes for the gates: x clamped to [-87, 87], x = n·ln 2 + r, e^r by a degree-6
 /// Taylor polynomial (|r| <= ln 2 / 2: relative error below 2e-7), 2^n built in the exponent
 /// bits. Plain multiplies and adds (no fused ones), so the bits are the same on every x86 CPU.
+///
+/// n = round(x·log₂e) comes from adding 1.5·2²³, which leaves n in the low mantissa bits of the
+/// sum (round half to even, exact for |n| < 2²²), so neither a rounding instruction nor a
+/// float-to-int conversion is needed: `wide`'s `round` and `round_int` are a dozen instructions
+/// each with their NaN and range handling, and were a third of this function.
 #[inline]
 fn exp8(x: f32x8) -> f32x8 {
+    const MAGIC: f32 = 12_582_912.0;
     let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::splat(87.0));
-    let n = (x * f32x8::splat(std::f32::consts::LOG2_E)).round();
+    let t = x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(MAGIC);
+    let n = t - f32x8::splat(MAGIC);
     let r = x - n * f32x8::splat(0.693_359_4) - n * f32x8::splat(-2.121_944_4e-4);
-    let mut p = f32x8::splat(1.0 / 720.0);
-    for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
-        p = p * r + f32x8::splat(c);
-    }
-    let bits = (n.round_int() + wide::i32x8::splat(127)) << 23;
+    // The polynomial by Estrin's scheme: its dependency chain is four operations deep instead of
+    // Horner's twelve, which matters on CPUs that split 256-bit operations in two halves and
+    // so see little of the next independent chain.
+    let k = f32x8::splat;
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let lo = (k(1.0) + r) + r2 * (k(0.5) + r * k(1.0 / 6.0));
+    let hi = (k(1.0 / 24.0) + r * k(1.0 / 120.0)) + r2 * k(1.0 / 720.0);
+    let p = lo + r4 * hi;
+    // The bits of t are those of 1.5·2²³ plus n; shifted by 23 only n survives (mod 2³²).
+    let bits =
+        (wide::bytemuck::cast::<f32x8, wide::i32x8>(t) << 23) + wide::i32x8::splat(127 << 23);
     p * wide::bytemuck::cast::<wide::i32x8, f32x8>(bits)
 }
 
@@ -151,6 +165,102 @@ fn cell_fused(r: CellRow<'_>, bias: &[f32]) {
 
 fn matmul(out: MatMut<'_, f32>, accum: Accum, a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
     faer::linalg::matmul::matmul(out, accum, a, b, 1.0f32, Par::Seq);
+}
+
+/// What BPTT reads, all steps: gate activations, tanh(cell), previous cells and the gradient
+/// arriving from the head ([t x b x 4H] or [t x b x H]), and W_h.
+#[derive(Clone, Copy)]
+struct BpttInputs<'a> {
+    h: usize,
+    b: usize,
+    z: &'a [f32],
+    tanh_c: &'a [f32],
+    c_prev: &'a [f32],
+    dh_out: &'a [f32],
+    wh: &'a [f32],
+}
+
+impl BpttInputs<'_> {
+    /// BPTT of the batch rows `r0..r0 + dc.len() / H`, last step first: their gate gradients
+    /// into `dz`, the cell gradient carried back in `dc` and dh_{s-1} = dZ_s·W_hᵀ in `dh`
+    /// (both start at zero).
+    fn bptt(&self, r0: usize, mut dz: StepRows<'_>, dh: &mut [f32], dc: &mut [f32]) {
+        let (h, b) = (self.h, self.b);
+        let (g4, n) = (4 * h, dc.len() / h);
+        if n == 0 {
+            return;
+        }
+        for s in (0..dz.steps).rev() {
+            let dzs = dz.step(s);
+            for r in 0..n {
+                let row = s * b + r0 + r;
+                let zr = &self.z[row * g4..(row + 1) * g4];
+                let dzr = &mut dzs[r * g4..(r + 1) * g4];
+                for j in 0..h {
+                    let (k, kg) = (r * h + j, row * h + j);
+                    let (ig, fg, gg, og) = (zr[j], zr[h + j], zr[2 * h + j], zr[3 * h + j]);
+                    let dh_k = self.dh_out[kg] + dh[k];
+                    let th = self.tanh_c[kg];
+                    let dc_k = dh_k * og * (1.0 - th * th) + dc[k];
+                    dzr[j] = dc_k * gg * ig * (1.0 - ig);
+                    dzr[h + j] = dc_k * self.c_prev[kg] * fg * (1.0 - fg);
+                    dzr[2 * h + j] = dc_k * ig * (1.0 - gg * gg);
+                    dzr[3 * h + j] = dh_k * th * og * (1.0 - og);
+                    dc[k] = dc_k * fg;
+                }
+            }
+            matmul(
+                MatMut::from_row_major_slice_mut(dh, n, h),
+                Accum::Replace,
+                MatRef::from_row_major_slice(dzs, n, g4),
+                MatRef::from_row_major_slice(self.wh, h, g4).transpose(),
+            );
+        }
+    }
+}
+
+/// One side of a buffer of `steps` blocks of `stride` values, each block cut at `cut`: the
+/// part before the cut of every block, or the part after it. The two sides of one buffer are
+/// disjoint, so two threads can each own one (the two halves of a batch through time).
+struct StepRows<'a> {
+    ptr: *mut f32,
+    steps: usize,
+    stride: usize,
+    /// offset and length of this side within each block
+    start: usize,
+    len: usize,
+    _buffer: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+// SAFETY: a `StepRows` is the only access to its side of the buffer while the `&mut` borrow
+// it came from lives (see `split`), as a `&mut [f32]` would be.
+unsafe impl Send for StepRows<'_> {}
+
+impl<'a> StepRows<'a> {
+    /// The two sides of `buf` (`steps` x `stride` values) cut at `cut` within each block.
+    fn split(buf: &'a mut [f32], steps: usize, stride: usize, cut: usize) -> (Self, Self) {
+        assert!(cut <= stride && buf.len() >= steps * stride);
+        let ptr = buf.as_mut_ptr();
+        let side = |start, len| StepRows {
+            ptr,
+            steps,
+            stride,
+            start,
+            len,
+            _buffer: std::marker::PhantomData,
+        };
+        (side(0, cut), side(cut, stride - cut))
+    }
+
+    /// This side of block `s`.
+    fn step(&mut self, s: usize) -> &mut [f32] {
+        assert!(s < self.steps);
+        // SAFETY: in bounds (asserted above and in `split`); the two sides of a block never
+        // overlap, and `&mut self` keeps this side's blocks from being borrowed twice.
+        unsafe {
+            std::slice::from_raw_parts_mut(self.ptr.add(s * self.stride + self.start), self.len)
+        }
+    }
 }
 
 impl RecurrentQNet {
@@ -297,7 +407,12 @@ impl RecurrentQNet {
     /// Gradient of a loss whose derivative with respect to the Q-values of the last `forward`
     /// is `d_q` [t x b x outputs], through time to the initial state (which gets no gradient).
     /// `grad` has the layout of `lstm` followed by the head's parameters.
-    pub fn backward(&self, d_q: &[f32], ws: &mut Workspace, grad: &mut [f32]) {
+    ///
+    /// The batch's sequences are independent through time, so BPTT runs on two halves of the
+    /// batch, and each weight gradient on two halves of its columns; with `threads` > 1 the
+    /// halves run side by side. The split is the same for any `threads`, so the gradient's
+    /// bits do not depend on it.
+    pub fn backward(&self, d_q: &[f32], ws: &mut Workspace, grad: &mut [f32], threads: usize) {
         let (t, b) = (ws.t, ws.b);
         let (ni, h) = (self.shape.inputs, self.shape.hidden);
         let g4 = 4 * h;
@@ -309,56 +424,57 @@ impl RecurrentQNet {
             &mut ws.head,
             ghead,
             &mut ws.dh_out[..t * b * h],
+            threads,
         );
         ws.dh_next[..b * h].fill(0.0);
         ws.dc_next[..b * h].fill(0.0);
-        for s in (0..t).rev() {
-            let z = &ws.gates[s * b * g4..(s + 1) * b * g4];
-            let tc = &ws.tanh_c[s * b * h..(s + 1) * b * h];
-            let cprev = &ws.c[s * b * h..(s + 1) * b * h];
-            let dz = &mut ws.dz[s * b * g4..(s + 1) * b * g4];
-            for r in 0..b {
-                let zr = &z[r * g4..(r + 1) * g4];
-                let dzr = &mut dz[r * g4..(r + 1) * g4];
-                for j in 0..h {
-                    let k = r * h + j;
-                    let (ig, fg, gg, og) = (zr[j], zr[h + j], zr[2 * h + j], zr[3 * h + j]);
-                    let dh = ws.dh_out[s * b * h + k] + ws.dh_next[k];
-                    let th = tc[k];
-                    let dc = dh * og * (1.0 - th * th) + ws.dc_next[k];
-                    dzr[j] = dc * gg * ig * (1.0 - ig);
-                    dzr[h + j] = dc * cprev[k] * fg * (1.0 - fg);
-                    dzr[2 * h + j] = dc * ig * (1.0 - gg * gg);
-                    dzr[3 * h + j] = dh * th * og * (1.0 - og);
-                    ws.dc_next[k] = dc * fg;
-                }
-            }
-            // dh_{s-1} = dZ_s·W_hᵀ
-            matmul(
-                MatMut::from_row_major_slice_mut(&mut ws.dh_next[..b * h], b, h),
-                Accum::Replace,
-                MatRef::from_row_major_slice(dz, b, g4),
-                MatRef::from_row_major_slice(wh, h, g4).transpose(),
-            );
+        let half = b / 2;
+        let steps = BpttInputs {
+            h,
+            b,
+            z: &ws.gates[..t * b * g4],
+            tanh_c: &ws.tanh_c[..t * b * h],
+            c_prev: &ws.c[..t * b * h],
+            dh_out: &ws.dh_out[..t * b * h],
+            wh,
+        };
+        let (dz_lo, dz_hi) = StepRows::split(&mut ws.dz[..t * b * g4], t, b * g4, half * g4);
+        let (dh_lo, dh_hi) = ws.dh_next[..b * h].split_at_mut(half * h);
+        let (dc_lo, dc_hi) = ws.dc_next[..b * h].split_at_mut(half * h);
+        let lo = move || steps.bptt(0, dz_lo, dh_lo, dc_lo);
+        let hi = move || steps.bptt(half, dz_hi, dh_hi, dc_hi);
+        if threads > 1 {
+            rayon::join(lo, hi);
+        } else {
+            lo();
+            hi();
         }
         let (gwx, rest) = glstm.split_at_mut(ni * g4);
         let (gwh, gb) = rest.split_at_mut(h * g4);
-        let dz = &ws.dz[..t * b * g4];
-        // dW_x = Xᵀ·dZ, dW_h = H_prevᵀ·dZ over all steps at once, db = Σ dZ.
-        matmul(
-            MatMut::from_row_major_slice_mut(gwx, ni, g4),
-            Accum::Replace,
-            MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni).transpose(),
-            MatRef::from_row_major_slice(dz, t * b, g4),
-        );
-        matmul(
-            MatMut::from_row_major_slice_mut(gwh, h, g4),
-            Accum::Replace,
-            MatRef::from_row_major_slice(&ws.h[..t * b * h], t * b, h).transpose(),
-            MatRef::from_row_major_slice(dz, t * b, g4),
-        );
+        let dz = MatRef::from_row_major_slice(&ws.dz[..t * b * g4], t * b, g4);
+        let x = MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni).transpose();
+        let hp = MatRef::from_row_major_slice(&ws.h[..t * b * h], t * b, h).transpose();
+        // dW_x = Xᵀ·dZ, dW_h = H_prevᵀ·dZ over all steps at once, each in two column halves;
+        // db = Σ dZ.
+        let (dz_l, dz_r) = dz.split_at_col(g4 / 2);
+        let (wx_l, wx_r) = MatMut::from_row_major_slice_mut(gwx, ni, g4).split_at_col_mut(g4 / 2);
+        let (wh_l, wh_r) = MatMut::from_row_major_slice_mut(gwh, h, g4).split_at_col_mut(g4 / 2);
+        let left = move || {
+            matmul(wx_l, Accum::Replace, x, dz_l);
+            matmul(wh_l, Accum::Replace, hp, dz_l);
+        };
+        let right = move || {
+            matmul(wx_r, Accum::Replace, x, dz_r);
+            matmul(wh_r, Accum::Replace, hp, dz_r);
+        };
+        if threads > 1 {
+            rayon::join(left, right);
+        } else {
+            left();
+            right();
+        }
         gb.fill(0.0);
-        for row in dz.chunks_exact(g4) {
+        for row in ws.dz[..t * b * g4].chunks_exact(g4) {
             for (g, &d) in gb.iter_mut().zip(row) {
                 *g += d;
             }
@@ -568,7 +684,7 @@ mod tests {
             .map(|(q, y)| huber(q - y).1)
             .collect();
         let mut grad = vec![0.0; net.n_params()];
-        net.backward(&d_q, &mut ws, &mut grad);
+        net.backward(&d_q, &mut ws, &mut grad, 1);
         let h = 1e-3f32;
         let n_lstm = net.lstm.len();
         let mut checked = 0;
@@ -594,6 +710,32 @@ mod tests {
             checked += 1;
         }
         assert_eq!(checked, net.n_params());
+    }
+
+    #[test]
+    fn backward_gives_the_same_bits_on_one_and_two_threads() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let net = RecurrentQNet::new(&RecurrentShape::default(), &mut rng);
+        // b = 1 leaves the first half of the batch empty; b = 3 splits it unevenly.
+        for (t, b) in [(4, 1), (5, 3), (9, 32)] {
+            let x: Vec<f32> = (0..t * b * 15)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let d_q: Vec<f32> = (0..t * b * 7)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let s0 = vec![0.0; b * 64];
+            let grad = |threads: usize| {
+                let mut ws = Workspace::default();
+                net.forward(&x, t, b, &s0, &s0, &mut ws);
+                let mut g = vec![0.0; net.n_params()];
+                net.backward(&d_q, &mut ws, &mut g, threads);
+                g.iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
+            };
+            let one = grad(1);
+            assert!(one.iter().any(|&v| v != 0), "a gradient to compare");
+            assert_eq!(one, grad(2), "t = {t}, b = {b}");
+        }
     }
 
     #[test]

@@ -141,11 +141,13 @@ impl QNet {
     /// Gradient of the loss whose derivative with respect to the outputs of the last
     /// `forward` is `d_out` [b x outputs]; the result goes to `grad` (same layout as `params`).
     pub fn backward(&self, d_out: &[f32], b: usize, ws: &mut Workspace, grad: &mut [f32]) {
-        self.backward_impl(d_out, b, ws, grad, None);
+        self.backward_impl(d_out, b, ws, grad, None, 1);
     }
 
     /// `backward`, also writing the gradient with respect to the inputs to `d_in` [b x inputs]
-    /// (for a network below this one, as the LSTM under the recurrent head).
+    /// (for a network below this one, as the LSTM under the recurrent head). With `threads` >
+    /// 1, each layer's weight gradient and input gradient are computed side by side (the same
+    /// products either way, so the same bits).
     pub fn backward_to_input(
         &self,
         d_out: &[f32],
@@ -153,8 +155,9 @@ impl QNet {
         ws: &mut Workspace,
         grad: &mut [f32],
         d_in: &mut [f32],
+        threads: usize,
     ) {
-        self.backward_impl(d_out, b, ws, grad, Some(d_in));
+        self.backward_impl(d_out, b, ws, grad, Some(d_in), threads);
     }
 
     fn backward_impl(
@@ -164,6 +167,7 @@ impl QNet {
         ws: &mut Workspace,
         grad: &mut [f32],
         mut d_in: Option<&mut [f32]>,
+        threads: usize,
     ) {
         grad.fill(0.0);
         let nl = self.n_layers();
@@ -177,42 +181,49 @@ impl QNet {
             let (dlo, dhi) = ws.delta.split_at_mut(l + 1);
             let dz = &dhi[0][..b * out];
             // dW = Xᵀ·dZ, db = Σ_r dZ[r], dX = dZ·Wᵀ masked by the ReLU of the layer below.
-            faer::linalg::matmul::matmul(
-                faer::MatMut::from_row_major_slice_mut(gw, inp, out),
-                faer::Accum::Replace,
-                faer::MatRef::from_row_major_slice(xin, b, inp).transpose(),
-                faer::MatRef::from_row_major_slice(dz, b, out),
-                1.0f32,
-                faer::Par::Seq,
-            );
-            for dzr in dz.chunks_exact(out) {
-                axpy(1.0, dzr, gb);
-            }
-            if l > 0 {
-                let dx = &mut dlo[l][..b * inp];
+            let mut weights = move || {
                 faer::linalg::matmul::matmul(
-                    faer::MatMut::from_row_major_slice_mut(dx, b, inp),
+                    faer::MatMut::from_row_major_slice_mut(gw, inp, out),
                     faer::Accum::Replace,
+                    faer::MatRef::from_row_major_slice(xin, b, inp).transpose(),
                     faer::MatRef::from_row_major_slice(dz, b, out),
-                    faer::MatRef::from_row_major_slice(w, inp, out).transpose(),
                     1.0f32,
                     faer::Par::Seq,
                 );
-                for (d, &a) in dx.iter_mut().zip(xin) {
-                    if a <= 0.0 {
-                        *d = 0.0;
+                for dzr in dz.chunks_exact(out) {
+                    axpy(1.0, dzr, gb);
+                }
+            };
+            // The layer's input is a ReLU output (masked) or the network's input (not).
+            let dx = if l > 0 {
+                Some((&mut dlo[l][..b * inp], true))
+            } else {
+                d_in.as_deref_mut().map(|d| (&mut d[..b * inp], false))
+            };
+            let inputs = move || {
+                if let Some((dx, relu)) = dx {
+                    faer::linalg::matmul::matmul(
+                        faer::MatMut::from_row_major_slice_mut(dx, b, inp),
+                        faer::Accum::Replace,
+                        faer::MatRef::from_row_major_slice(dz, b, out),
+                        faer::MatRef::from_row_major_slice(w, inp, out).transpose(),
+                        1.0f32,
+                        faer::Par::Seq,
+                    );
+                    if relu {
+                        for (d, &a) in dx.iter_mut().zip(xin) {
+                            if a <= 0.0 {
+                                *d = 0.0;
+                            }
+                        }
                     }
                 }
-            } else if let Some(dx) = d_in.as_deref_mut() {
-                // The network's input is not a ReLU output: no mask.
-                faer::linalg::matmul::matmul(
-                    faer::MatMut::from_row_major_slice_mut(&mut dx[..b * inp], b, inp),
-                    faer::Accum::Replace,
-                    faer::MatRef::from_row_major_slice(dz, b, out),
-                    faer::MatRef::from_row_major_slice(w, inp, out).transpose(),
-                    1.0f32,
-                    faer::Par::Seq,
-                );
+            };
+            if threads > 1 {
+                rayon::join(weights, inputs);
+            } else {
+                weights();
+                inputs();
             }
         }
     }
