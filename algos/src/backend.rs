@@ -9,7 +9,7 @@
 //! gives Q-values, takes the loss's derivative with respect to them, and applies Adam.
 
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace as LstmWorkspace};
-use crate::qnet::{Adam, QNet, QNetConfig, Workspace};
+use crate::qnet::{side_by_side, Adam, QNet, QNetConfig, Workspace};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// Which implementation computes the networks.
@@ -550,14 +550,11 @@ impl RecurrentPair {
             RecurrentPair::Native(p) => {
                 let (online, target) = (&p.online, &p.target);
                 let (ws_on, ws_tg) = (&mut p.ws_train, &mut p.ws_target);
-                let mut unroll_target = || target.forward(x, t, b, target0.0, target0.1, ws_tg);
-                let mut unroll_online = || online.forward(x, t, b, online0.0, online0.1, ws_on);
-                if threads > 1 {
-                    rayon::join(unroll_target, unroll_online);
-                } else {
-                    unroll_target();
-                    unroll_online();
-                }
+                side_by_side(
+                    threads,
+                    || target.forward(x, t, b, target0.0, target0.1, ws_tg),
+                    || online.forward(x, t, b, online0.0, online0.1, ws_on),
+                );
                 (p.ws_train.q(), p.ws_target.q())
             }
             #[cfg(feature = "tch")]

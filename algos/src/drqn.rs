@@ -56,8 +56,7 @@ pub struct DrqnConfig {
     pub eps_end: f64,
     pub double_q: bool,
     /// threads for an update: with 2, the online and target unrolls run side by side, then the
-    /// two halves of the batch through BPTT (the
-    /// result is the same for any value)
+    /// two halves of the batch through BPTT (the result is the same for any value)
     pub threads: usize,
     /// which implementation computes the networks (native CPU kernels or libtorch)
     pub backend: BackendConfig,

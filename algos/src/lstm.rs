@@ -5,7 +5,7 @@
 //! (the MLP head is a `QNet`). Every buffer lives in the network or its workspace, so an update
 //! allocates nothing once the workspace has grown to the batch.
 
-use crate::qnet::{QNet, Workspace as HeadWorkspace};
+use crate::qnet::{side_by_side, QNet, Workspace as HeadWorkspace};
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::RngExt;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -441,14 +441,11 @@ impl RecurrentQNet {
         let (dz_lo, dz_hi) = StepRows::split(&mut ws.dz[..t * b * g4], t, b * g4, half * g4);
         let (dh_lo, dh_hi) = ws.dh_next[..b * h].split_at_mut(half * h);
         let (dc_lo, dc_hi) = ws.dc_next[..b * h].split_at_mut(half * h);
-        let lo = move || steps.bptt(0, dz_lo, dh_lo, dc_lo);
-        let hi = move || steps.bptt(half, dz_hi, dh_hi, dc_hi);
-        if threads > 1 {
-            rayon::join(lo, hi);
-        } else {
-            lo();
-            hi();
-        }
+        side_by_side(
+            threads,
+            move || steps.bptt(0, dz_lo, dh_lo, dc_lo),
+            move || steps.bptt(half, dz_hi, dh_hi, dc_hi),
+        );
         let (gwx, rest) = glstm.split_at_mut(ni * g4);
         let (gwh, gb) = rest.split_at_mut(h * g4);
         let dz = MatRef::from_row_major_slice(&ws.dz[..t * b * g4], t * b, g4);
@@ -459,20 +456,17 @@ impl RecurrentQNet {
         let (dz_l, dz_r) = dz.split_at_col(g4 / 2);
         let (wx_l, wx_r) = MatMut::from_row_major_slice_mut(gwx, ni, g4).split_at_col_mut(g4 / 2);
         let (wh_l, wh_r) = MatMut::from_row_major_slice_mut(gwh, h, g4).split_at_col_mut(g4 / 2);
-        let left = move || {
-            matmul(wx_l, Accum::Replace, x, dz_l);
-            matmul(wh_l, Accum::Replace, hp, dz_l);
+        let columns = |gwx, gwh, dz| {
+            move || {
+                matmul(gwx, Accum::Replace, x, dz);
+                matmul(gwh, Accum::Replace, hp, dz);
+            }
         };
-        let right = move || {
-            matmul(wx_r, Accum::Replace, x, dz_r);
-            matmul(wh_r, Accum::Replace, hp, dz_r);
-        };
-        if threads > 1 {
-            rayon::join(left, right);
-        } else {
-            left();
-            right();
-        }
+        side_by_side(
+            threads,
+            columns(wx_l, wh_l, dz_l),
+            columns(wx_r, wh_r, dz_r),
+        );
         gb.fill(0.0);
         for row in ws.dz[..t * b * g4].chunks_exact(g4) {
             for (g, &d) in gb.iter_mut().zip(row) {

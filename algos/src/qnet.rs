@@ -181,7 +181,7 @@ impl QNet {
             let (dlo, dhi) = ws.delta.split_at_mut(l + 1);
             let dz = &dhi[0][..b * out];
             // dW = Xᵀ·dZ, db = Σ_r dZ[r], dX = dZ·Wᵀ masked by the ReLU of the layer below.
-            let mut weights = move || {
+            let weights = move || {
                 faer::linalg::matmul::matmul(
                     faer::MatMut::from_row_major_slice_mut(gw, inp, out),
                     faer::Accum::Replace,
@@ -219,12 +219,7 @@ impl QNet {
                     }
                 }
             };
-            if threads > 1 {
-                rayon::join(weights, inputs);
-            } else {
-                weights();
-                inputs();
-            }
+            side_by_side(threads, weights, inputs);
         }
     }
 }
@@ -255,6 +250,17 @@ impl QNet {
             })
             .collect();
         safetensors::tensor::serialize(views, None).expect("in-memory serialisation cannot fail")
+    }
+}
+
+/// Run `a` and `b`: side by side on the rayon pool when `threads` > 1, else one after the other.
+/// Callers split their work the same way for any `threads`, so results never depend on it.
+pub(crate) fn side_by_side(threads: usize, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+    if threads > 1 {
+        rayon::join(a, b);
+    } else {
+        a();
+        b();
     }
 }
 
