@@ -2,7 +2,7 @@
 //! cooperative C-IDM yielding rule (5.3, 5.4). Scalar reference; `simd.rs` holds the f64x4 twin,
 //! and the two agree bit for bit because both use the same IEEE operations in the same order.
 
-use crate::config::NegativeGap;
+use crate::config::{NegativeGap, MAX_CARS};
 use crate::geometry::{CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, RING_LENGTH};
 
 /// minimum gap s₀, m
@@ -39,9 +39,9 @@ pub fn idm_acceleration(
     desired_speed: f64,
     negative_gap: NegativeGap,
 ) -> f64 {
-    if negative_gap == NegativeGap::Brake && g < 0.0 {
-        return -MAX_DECELERATION;
-    }
+    // Branch-free: the formula runs for every car and the `Brake` rule selects at the end, so
+    // vectorised loops over cars load their inputs with plain loads (an early return made
+    // LLVM mask the loads, and masked loads of freshly stored leaders stalled the pipeline).
     let dv = v_oth - v;
     let s_star = MIN_GAP + v * TIME_HEADWAY - v * dv / DYNAMIC_DENOMINATOR;
     let ratio = if desired_speed > 0.0 {
@@ -51,7 +51,12 @@ pub fn idm_acceleration(
     };
     let r2 = ratio * ratio;
     let q = s_star / g;
-    clamp_acceleration(MAX_ACCELERATION * (1.0 - r2 * r2 - q * q))
+    let a = clamp_acceleration(MAX_ACCELERATION * (1.0 - r2 * r2 - q * q));
+    if negative_gap == NegativeGap::Brake && g < 0.0 {
+        -MAX_DECELERATION
+    } else {
+        a
+    }
 }
 
 /// The ego as the main-lane drivers see it.
@@ -143,26 +148,45 @@ pub fn cidm_accelerations(
     }
 }
 
-/// Sort car indices by (s, index) in place: insertion sort, linear when `order` is already
+/// Sort car indices by (s, index) in place: an insertion sort, linear when `order` is already
 /// nearly sorted (cars rarely pass each other; a wrap moves one car from the back to the front).
 /// `order` must be a permutation of `0..s.len()`.
+///
+/// The keys are gathered into road order first, and the same pass checks that they are
+/// already strictly increasing: most steps change nothing and stop there. Otherwise the sort
+/// compares the gathered keys instead of loading each through `order`.
 #[inline]
 pub fn sort_by_position(s: &[f64], order: &mut [u8]) {
-    for a in 1..order.len() {
-        let x = order[a];
-        let sx = s[x as usize];
+    let n = order.len();
+    let mut key = [0.0; MAX_CARS];
+    let mut unsorted = false;
+    let mut prev = f64::NEG_INFINITY;
+    for p in 0..n {
+        // Checked in the same pass, in registers: reading the keys back as vectors right
+        // after storing them one by one stalls on store forwarding.
+        let x = s[order[p] as usize];
+        key[p] = x;
+        unsorted |= !(prev < x);
+        prev = x;
+    }
+    if !unsorted {
+        return;
+    }
+    for a in 1..n {
+        let (x, sx) = (order[a], key[a]);
         let mut b = a;
         while b > 0 {
-            let y = order[b - 1];
-            let sy = s[y as usize];
+            let (y, sy) = (order[b - 1], key[b - 1]);
             if sy > sx || (sy == sx && y > x) {
                 order[b] = y;
+                key[b] = sy;
                 b -= 1;
             } else {
                 break;
             }
         }
         order[b] = x;
+        key[b] = sx;
     }
 }
 
@@ -201,6 +225,105 @@ pub fn cidm_accelerations_sorted(
         }
         _ => None,
     };
+    // Three passes instead of one loop: the leader search branches on the data, and when the
+    // IDM's divisions sat behind those branches each car waited for the previous car's
+    // quotients (perf put half of this function on the instructions after `vdivsd`). Apart,
+    // the arithmetic pass is straight-line code whose divisions overlap across cars.
+    let mut gap = [0.0; MAX_CARS];
+    let mut v_oth = [0.0; MAX_CARS];
+    leaders_sorted(ego, s, v, order, (ring_s, ring_v), &mut gap, &mut v_oth);
+    for i in 0..n {
+        out[i] = idm_acceleration(v[i], v_oth[i], gap[i], desired_speed[i], negative_gap);
+    }
+    if let Some((s_b, v_b, ttm_b)) = merging {
+        // Most cars ignore the merging vehicle or do not yield to it: decide that for all cars
+        // first (one division each, in SIMD), then run the second IDM only where it is needed.
+        let mut yields: u32 = 0;
+        for i in 0..n {
+            yields |= (considers_merging(s[i], v[i], cooperation[i], ttm_b) as u32) << i;
+        }
+        while yields != 0 {
+            let i = yields.trailing_zeros() as usize;
+            out[i] = yield_to_merging(out[i], s[i], v[i], desired_speed[i], s_b, v_b, negative_gap);
+            yields &= yields - 1;
+        }
+    }
+}
+
+/// Bumper headway (m) and speed (m/s) of every car's leader (spec 5.2), written in id order,
+/// given `order` (car indices sorted by (s, index)) and the ring rule's (s, v).
+///
+/// Without ties, car `order[p]` follows `order[p + 1]` and the front-most car the ring
+/// vehicle, which is straight-line code over the positions in road order. Ties (two cars at one
+/// s, or two candidates whose rounded distances d = s_j - s_i agree) take `leaders_general`,
+/// which resolves them as the literal strict-`<` scan does.
+#[inline]
+fn leaders_sorted(
+    ego: EgoView,
+    s: &[f64],
+    v: &[f64],
+    order: &[u8],
+    (ring_s, ring_v): (f64, f64),
+    gap: &mut [f64; MAX_CARS],
+    v_oth: &mut [f64; MAX_CARS],
+) {
+    let n = order.len();
+    if n == 0 {
+        return;
+    }
+    let mut key = [0.0; MAX_CARS];
+    let mut ties = false;
+    let (mut k1, mut k2) = (f64::NAN, f64::NAN);
+    for p in 0..n {
+        // The tie test runs in this pass, in registers: reading the keys back as vectors
+        // right after storing them one by one stalls on store forwarding.
+        let x = s[order[p] as usize];
+        key[p] = x;
+        ties |= (x == k1) | (x - k2 == k1 - k2);
+        (k2, k1) = (k1, x);
+    }
+    if ties {
+        return leaders_general(ego, s, v, order, (ring_s, ring_v), gap, v_oth);
+    }
+    for p in 0..n - 1 {
+        let i = order[p] as usize;
+        gap[i] = key[p + 1] - key[p] - CAR_LENGTH;
+        v_oth[i] = v[order[p + 1] as usize];
+    }
+    let last = order[n - 1] as usize;
+    gap[last] = RING_LENGTH - key[n - 1] + ring_s;
+    v_oth[last] = ring_v;
+    if let EgoView::Main { s: s_e, v: v_e } = ego {
+        // The ego is a candidate too, and wins ties (scene index 0): it leads a car when it is
+        // at or ahead of it and no farther than the car's own leader.
+        for p in 0..n {
+            let i = order[p] as usize;
+            let d_e = s_e - key[p];
+            let d = if p + 1 < n {
+                key[p + 1] - key[p]
+            } else {
+                f64::INFINITY
+            };
+            if d_e >= 0.0 && d_e <= d {
+                gap[i] = d_e - CAR_LENGTH;
+                v_oth[i] = v_e;
+            }
+        }
+    }
+}
+
+/// `leaders_sorted` for scenes with ties: the group of cars at the same s and the run of
+/// candidates at the same rounded distance are walked explicitly.
+fn leaders_general(
+    ego: EgoView,
+    s: &[f64],
+    v: &[f64],
+    order: &[u8],
+    (ring_s, ring_v): (f64, f64),
+    gap: &mut [f64; MAX_CARS],
+    v_oth: &mut [f64; MAX_CARS],
+) {
+    let n = order.len();
     for p in 0..n {
         let i = order[p] as usize;
         let s_i = s[i];
@@ -232,7 +355,7 @@ pub fn cidm_accelerations_sorted(
             }
             best = Some((d, bj));
         }
-        let (g, v_oth) = match (ego, best) {
+        (gap[i], v_oth[i]) = match (ego, best) {
             (EgoView::Main { s: s_e, v: v_e }, b)
                 if s_e - s_i >= 0.0 && b.is_none_or(|(d, _)| s_e - s_i <= d) =>
             {
@@ -241,16 +364,6 @@ pub fn cidm_accelerations_sorted(
             (_, Some((d, j))) => (d - CAR_LENGTH, v[j]),
             (_, None) => (RING_LENGTH - s_i + ring_s, ring_v),
         };
-        out[i] = car_acceleration(
-            g,
-            v_oth,
-            s_i,
-            v[i],
-            cooperation[i],
-            desired_speed[i],
-            merging,
-            negative_gap,
-        );
     }
 }
 
@@ -302,17 +415,39 @@ pub fn cidm_merge(
     ttm_b: f64,
     negative_gap: NegativeGap,
 ) -> f64 {
+    if considers_merging(s_i, v_i, cooperation, ttm_b) {
+        yield_to_merging(a_idm, s_i, v_i, desired_speed, s_b, v_b, negative_gap)
+    } else {
+        a_idm
+    }
+}
+
+/// Spec 5.3 steps 3-4: the car does not ignore the merging vehicle (time to merge `ttm_b`) and
+/// its cooperation level makes it consider it.
+#[inline]
+pub fn considers_merging(s_i: f64, v_i: f64, cooperation: f64, ttm_b: f64) -> bool {
     let ttm_a = (MAIN_LANE_LENGTH - s_i) / v_i;
     // IEEE semantics: NaN compares false everywhere; d/0 is +inf (spec 5.3 notes).
     let ignore = ttm_a < 0.0 || ttm_a < ttm_b || ttm_b == f64::INFINITY;
-    if !ignore && ttm_b < cooperation * ttm_a {
-        let g_m = MAIN_LANE_LENGTH + (s_b - CIDM_MERGE_LANE_LENGTH) - s_i - CAR_LENGTH;
-        let a_merge = idm_acceleration(v_i, v_b, g_m, desired_speed, negative_gap);
-        if a_merge < a_idm {
-            a_merge
-        } else {
-            a_idm
-        }
+    !ignore && ttm_b < cooperation * ttm_a
+}
+
+/// Spec 5.3 step 5: the lower of the car's IDM acceleration and the IDM towards the merging
+/// vehicle (ramp s `s_b`, speed `v_b`), whose headway is measured from the merge point.
+#[inline]
+pub fn yield_to_merging(
+    a_idm: f64,
+    s_i: f64,
+    v_i: f64,
+    desired_speed: f64,
+    s_b: f64,
+    v_b: f64,
+    negative_gap: NegativeGap,
+) -> f64 {
+    let g_m = MAIN_LANE_LENGTH + (s_b - CIDM_MERGE_LANE_LENGTH) - s_i - CAR_LENGTH;
+    let a_merge = idm_acceleration(v_i, v_b, g_m, desired_speed, negative_gap);
+    if a_merge < a_idm {
+        a_merge
     } else {
         a_idm
     }

@@ -88,48 +88,6 @@ pub fn nearest_rear(base: f64, s: &[f64]) -> Option<(usize, f64)> {
     best
 }
 
-/// `nearest_fore` in O(position) over `order`, the car indices sorted by (s, index); exact for
-/// the same reason as `cidm::cidm_accelerations_sorted` (d = s - base is monotone in s).
-#[inline]
-pub fn nearest_fore_sorted(base: f64, s: &[f64], order: &[u8]) -> Option<(usize, f64)> {
-    let mut q = 0;
-    while q < order.len() && !(s[order[q] as usize] - base >= 0.0) {
-        q += 1;
-    }
-    let first = *order.get(q)? as usize;
-    let d = s[first] - base;
-    let mut best = first;
-    for &j in &order[q + 1..] {
-        if s[j as usize] - base != d {
-            break;
-        }
-        best = best.min(j as usize);
-    }
-    Some((best, d))
-}
-
-/// `nearest_rear` over `order` (see `nearest_fore_sorted`).
-#[inline]
-pub fn nearest_rear_sorted(base: f64, s: &[f64], order: &[u8]) -> Option<(usize, f64)> {
-    let mut q = order.len();
-    while q > 0 && !(base - s[order[q - 1] as usize] >= 0.0) {
-        q -= 1;
-    }
-    if q == 0 {
-        return None;
-    }
-    let last = order[q - 1] as usize;
-    let d = base - s[last];
-    let mut best = last;
-    for &j in order[..q - 1].iter().rev() {
-        if base - s[j as usize] != d {
-            break;
-        }
-        best = best.min(j as usize);
-    }
-    Some((best, d))
-}
-
 /// The four neighbours (car index and centre distance) in layout order (spec 6.1).
 pub fn neighbours(ego_lane: Lane, ego_s: f64, s: &[f64]) -> [Option<(usize, f64)>; 4] {
     let (near_base, proj_base) = bases(ego_lane, ego_s);
@@ -141,19 +99,66 @@ pub fn neighbours(ego_lane: Lane, ego_s: f64, s: &[f64]) -> [Option<(usize, f64)
     ]
 }
 
-/// `neighbours` over `order`, the car indices sorted by (s, index).
+/// `neighbours` over `order`, the car indices sorted by (s, index); exact for the same reason
+/// as `cidm::cidm_accelerations_sorted`.
+///
+/// d = s - base is monotone in s, so each search's answer sits at a partition point of the
+/// sorted positions: the first car with d >= 0 (fore) or the last with base - s >= 0 (rear).
+/// The partition points are counts, taken branch-free over all cars; only a tie of rounded
+/// distances after them needs a short walk.
 pub fn neighbours_sorted(
     ego_lane: Lane,
     ego_s: f64,
     s: &[f64],
     order: &[u8],
 ) -> [Option<(usize, f64)>; 4] {
+    let n = order.len();
     let (near_base, proj_base) = bases(ego_lane, ego_s);
+    let mut ss = [0.0; crate::config::MAX_CARS];
+    for p in 0..n {
+        ss[p] = s[order[p] as usize];
+    }
+    let ss = &ss[..n];
+    let (mut below_near, mut below_proj, mut upto_near, mut upto_proj) = (0, 0, 0, 0);
+    for &x in ss {
+        below_near += !(x - near_base >= 0.0) as usize;
+        below_proj += !(x - proj_base >= 0.0) as usize;
+        upto_near += (near_base - x >= 0.0) as usize;
+        upto_proj += (proj_base - x >= 0.0) as usize;
+    }
+    let fore = |q: usize, base: f64| -> Option<(usize, f64)> {
+        if q >= n {
+            return None;
+        }
+        let d = ss[q] - base;
+        let mut best = order[q] as usize;
+        for r in q + 1..n {
+            if ss[r] - base != d {
+                break;
+            }
+            best = best.min(order[r] as usize);
+        }
+        Some((best, d))
+    };
+    let rear = |q: usize, base: f64| -> Option<(usize, f64)> {
+        if q == 0 {
+            return None;
+        }
+        let d = base - ss[q - 1];
+        let mut best = order[q - 1] as usize;
+        for r in (0..q - 1).rev() {
+            if base - ss[r] != d {
+                break;
+            }
+            best = best.min(order[r] as usize);
+        }
+        Some((best, d))
+    };
     [
-        nearest_fore_sorted(near_base, s, order),
-        nearest_fore_sorted(proj_base, s, order),
-        nearest_rear_sorted(proj_base, s, order),
-        nearest_rear_sorted(near_base, s, order),
+        fore(below_near, near_base),
+        fore(below_proj, proj_base),
+        rear(upto_proj, proj_base),
+        rear(upto_near, near_base),
     ]
 }
 

@@ -463,12 +463,21 @@ impl Scenario {
     /// The ego overlaps some car (spec 1.4).
     pub fn ego_collides(&self) -> bool {
         let ego = global_pose(self.ego.lane, self.ego.s);
-        // The |dx| pre-filter of `vehicles_collide`, inlined here: most cars fail it, and the
-        // call per car was a fifth of a planner decision.
-        (0..self.n_cars).any(|k| {
-            let car = global_pose(Lane::Main, self.car_s[k]);
-            (car.0 - ego.0).abs() <= crate::collision::PREFILTER_DX && vehicles_collide(ego, car)
-        })
+        // The |dx| pre-filter of `vehicles_collide`, inlined here and taken over every car
+        // without branches (most cars fail it); only the survivors get the exact test.
+        let mut near: u32 = 0;
+        for k in 0..self.n_cars {
+            let dx = global_pose(Lane::Main, self.car_s[k]).0 - ego.0;
+            near |= ((dx.abs() <= crate::collision::PREFILTER_DX) as u32) << k;
+        }
+        while near != 0 {
+            let k = near.trailing_zeros() as usize;
+            if vehicles_collide(ego, global_pose(Lane::Main, self.car_s[k])) {
+                return true;
+            }
+            near &= near - 1;
+        }
+        false
     }
 
     /// Raw 15-value features (spec 6.2).

@@ -309,31 +309,26 @@ enum State {
     Batch(Vec<BatchChunk>),
 }
 
-/// Run `g` on every unit (one env for the scalar engine, one chunk of 4 for the batch engine)
-/// with its slice of the outputs, splitting recursively across the pool's threads.
-fn run_units<U: Send, G: Fn(&mut U, OutView<'_>) + Sync>(
+/// Run `leaf` over runs of units (one env each for the scalar engine, one chunk of 4 for the
+/// batch engine) with their slice of the outputs, splitting recursively across the pool's
+/// threads.
+fn run_units<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
     units: &mut [U],
     per: usize,
     view: OutView<'_>,
     grain: usize,
-    g: &G,
+    leaf: &L,
 ) {
     if units.len() <= grain {
-        let mut v = view;
-        for u in units.iter_mut() {
-            let n = per.min(v.len());
-            let (head, tail) = v.split_at(n);
-            g(u, head);
-            v = tail;
-        }
+        leaf(units, view);
     } else {
         let mid = units.len() / 2;
         let (a, b) = units.split_at_mut(mid);
         let cut = (mid * per).min(view.len());
         let (va, vb) = view.split_at(cut);
         rayon::join(
-            || run_units(a, per, va, grain, g),
-            || run_units(b, per, vb, grain, g),
+            || run_units(a, per, va, grain, leaf),
+            || run_units(b, per, vb, grain, leaf),
         );
     }
 }
@@ -439,9 +434,11 @@ impl VecEnv {
         self.env_steps
     }
 
+    /// Run `gs` on every scalar slot (with its env's index in the view it is given) or `gb`
+    /// on every batch chunk (with a view of its own 4 envs).
     fn dispatch<GS, GB>(&mut self, view: OutView<'_>, gs: GS, gb: GB)
     where
-        GS: Fn(&mut ScalarSlot, OutView<'_>) + Sync,
+        GS: Fn(&mut ScalarSlot, &mut OutView<'_>, usize) + Sync,
         GB: Fn(&mut BatchChunk, OutView<'_>) + Sync,
     {
         // A task is at least ~100 µs of work: waking the pool for less costs more than it saves.
@@ -450,21 +447,36 @@ impl VecEnv {
         let threads = self.par.n_threads();
         match &mut self.state {
             State::Scalar(slots) => {
+                // One env per unit: index into the run's view rather than splitting twelve
+                // columns per env (that split was 4 % of a scalar step).
+                let leaf = |units: &mut [ScalarSlot], mut v: OutView<'_>| {
+                    for (k, u) in units.iter_mut().enumerate() {
+                        gs(u, &mut v, k);
+                    }
+                };
                 let grain = (slots.len() / (threads * 4)).max(MIN_SLOTS_PER_TASK);
                 match &self.pool {
                     Some(p) if slots.len() > grain => {
-                        p.install(|| run_units(slots, 1, view, grain, &gs))
+                        p.install(|| run_units(slots, 1, view, grain, &leaf))
                     }
-                    _ => run_units(slots, 1, view, usize::MAX, &gs),
+                    _ => run_units(slots, 1, view, usize::MAX, &leaf),
                 }
             }
             State::Batch(chunks) => {
+                let leaf = |units: &mut [BatchChunk], mut v: OutView<'_>| {
+                    for u in units.iter_mut() {
+                        let n = LANES.min(v.len());
+                        let (head, tail) = v.split_at(n);
+                        gb(u, head);
+                        v = tail;
+                    }
+                };
                 let grain = (chunks.len() / (threads * 4)).max(MIN_CHUNKS_PER_TASK);
                 match &self.pool {
                     Some(p) if chunks.len() > grain => {
-                        p.install(|| run_units(chunks, LANES, view, grain, &gb))
+                        p.install(|| run_units(chunks, LANES, view, grain, &leaf))
                     }
-                    _ => run_units(chunks, LANES, view, usize::MAX, &gb),
+                    _ => run_units(chunks, LANES, view, usize::MAX, &leaf),
                 }
             }
         }
@@ -557,11 +569,11 @@ impl VecEnv {
         let view = out.view(mask);
         self.dispatch(
             view,
-            |slot, mut v| {
-                if v.actions[0] != 0 {
+            |slot, v, k| {
+                if v.actions[k] != 0 {
                     slot.sc = slot.book.fresh(&cfg);
-                    slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
-                    v.clear(0);
+                    slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
+                    v.clear(k);
                 }
             },
             |bc, mut v| {
@@ -605,20 +617,24 @@ impl VecEnv {
         let view = out.view(actions);
         self.dispatch(
             view,
-            |slot, mut v| {
+            |slot, v, k| {
                 if slot.book.done {
                     slot.sc = slot.book.fresh(&cfg);
-                    slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
-                    v.clear(0);
+                    slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
+                    v.clear(k);
                     return;
                 }
-                let prev = slot.sc;
-                let o = slot.sc.step(v.actions[0], &cfg);
-                slot.book.update(&prev, v.actions[0], &slot.sc, &cfg);
-                slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
-                if v.record(0, &o, slot.sc.t, &mut slot.book, mode) {
+                let action = v.actions[k];
+                // The pre-step copy only feeds the belief update.
+                let prev = belief.then_some(slot.sc);
+                let o = slot.sc.step(action, &cfg);
+                if let Some(prev) = &prev {
+                    slot.book.update(prev, action, &slot.sc, &cfg);
+                }
+                slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
+                if v.record(k, &o, slot.sc.t, &mut slot.book, mode) {
                     slot.sc = slot.book.fresh(&cfg);
-                    slot.book.observe(&slot.sc, &cfg, v.obs_row(0));
+                    slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
                 }
             },
             |bc, mut v| {
