@@ -159,17 +159,27 @@ pub fn cidm_accelerations(
 pub fn sort_by_position(s: &[f64], order: &mut [u8]) {
     let n = order.len();
     let mut key = [0.0; MAX_CARS];
-    let mut unsorted = false;
+    let (mut descents, mut cut) = (0, 0);
     let mut prev = f64::NEG_INFINITY;
     for p in 0..n {
         // Checked in the same pass, in registers: reading the keys back as vectors right
         // after storing them one by one stalls on store forwarding.
         let x = s[order[p] as usize];
         key[p] = x;
-        unsorted |= !(prev < x);
+        if !(prev < x) {
+            descents += 1;
+            cut = p;
+        }
         prev = x;
     }
-    if !unsorted {
+    if descents == 0 {
+        return;
+    }
+    // A wrap moves the front-most cars to s = 0: the keys are then two increasing runs, and
+    // when the last key is below the first, the rotation that puts the second run first is
+    // strictly increasing, hence the sorted order (no equal keys, so no index tie-break).
+    if descents == 1 && key[n - 1] < key[0] {
+        order.rotate_left(cut);
         return;
     }
     for a in 1..n {

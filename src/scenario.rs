@@ -463,6 +463,12 @@ impl Scenario {
     /// The ego overlaps some car (spec 1.4).
     pub fn ego_collides(&self) -> bool {
         let ego = global_pose(self.ego.lane, self.ego.s);
+        // Every car is on y = 0, so |dy| = |ego y| for all of them, and the pre-filter's bound
+        // holds for |dy| as for |dx| (the broad phase is symmetric): on most of the ramp no
+        // car can be hit at all.
+        if ego.1.abs() > crate::collision::PREFILTER_DX {
+            return false;
+        }
         // The |dx| pre-filter of `vehicles_collide`, inlined here and taken over every car
         // without branches (most cars fail it); only the survivors get the exact test.
         let mut near: u32 = 0;

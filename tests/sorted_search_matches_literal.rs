@@ -64,6 +64,27 @@ proptest! {
         prop_assert_eq!(ab, bb);
     }
 
+    /// Whatever permutation `order` starts from (sorted, a wrap's rotation of the sorted
+    /// order, or shuffled), the result is the order by (s, index).
+    #[test]
+    fn sort_gives_the_order_by_position_then_index(s in positions(), start in 0usize..3, shift in 0usize..16, seed in any::<u64>()) {
+        let n = s.len();
+        let mut want: Vec<u8> = (0..n as u8).collect();
+        want.sort_by(|&a, &b| s[a as usize].total_cmp(&s[b as usize]).then(a.cmp(&b)));
+        let mut order = want.clone();
+        match start {
+            0 => {}
+            1 if n > 0 => order.rotate_left(shift % n),
+            _ => {
+                for k in (1..n).rev() {
+                    order.swap(k, (seed.rotate_left(k as u32) % (k as u64 + 1)) as usize);
+                }
+            }
+        }
+        sort_by_position(&s, &mut order);
+        prop_assert_eq!(order, want);
+    }
+
     #[test]
     fn sorted_neighbours_equal_literal(s in positions(), lane in prop::bool::ANY, ego_s in prop::sample::select(vec![0.0f64, 10.0, 38.0, 49.0, 96.0, 100.0, 100.0 + 1e-13, 130.0])) {
         let lane = if lane { Lane::Main } else { Lane::Merge };
@@ -72,6 +93,21 @@ proptest! {
         sort_by_position(&s, &mut order);
         prop_assert_eq!(neighbours(lane, ego_s, &s), neighbours_sorted(lane, ego_s, &s, &order));
     }
+}
+
+#[test]
+fn sort_takes_a_wrap_as_a_rotation() {
+    // Cars 3 and 1 wrapped to s = 0 (they were the front-most): one descent, and the last key
+    // below the first.
+    let s = [20.0, 0.0, 50.0, 0.5];
+    let mut order = [0u8, 2, 1, 3];
+    sort_by_position(&s, &mut order);
+    assert_eq!(order, [1, 3, 0, 2]);
+    // Equal keys across the cut are not a strict rotation: the index breaks the tie.
+    let s = [0.0, 7.0, 0.0];
+    let mut order = [2u8, 1, 0];
+    sort_by_position(&s, &mut order);
+    assert_eq!(order, [0, 2, 1]);
 }
 
 #[test]
