@@ -104,8 +104,9 @@ pub fn neighbours(ego_lane: Lane, ego_s: f64, s: &[f64]) -> [Option<(usize, f64)
 ///
 /// d = s - base is monotone in s, so each search's answer sits at a partition point of the
 /// sorted positions: the first car with d >= 0 (fore) or the last with base - s >= 0 (rear).
-/// The partition points are counts, taken branch-free over all cars; only a tie of rounded
-/// distances after them needs a short walk.
+/// The partition points are counts, and a count does not depend on the order it is taken in:
+/// they run branch-free over the positions in id order, and only the answer and a tie of rounded
+/// distances after it are read through `order`.
 pub fn neighbours_sorted(
     ego_lane: Lane,
     ego_s: f64,
@@ -113,27 +114,24 @@ pub fn neighbours_sorted(
     order: &[u8],
 ) -> [Option<(usize, f64)>; 4] {
     let n = order.len();
+    let s = &s[..n];
     let (near_base, proj_base) = bases(ego_lane, ego_s);
-    let mut ss = [0.0; crate::config::MAX_CARS];
-    for p in 0..n {
-        ss[p] = s[order[p] as usize];
-    }
-    let ss = &ss[..n];
     let (mut below_near, mut below_proj, mut upto_near, mut upto_proj) = (0, 0, 0, 0);
-    for &x in ss {
+    for &x in s {
         below_near += !(x - near_base >= 0.0) as usize;
         below_proj += !(x - proj_base >= 0.0) as usize;
         upto_near += (near_base - x >= 0.0) as usize;
         upto_proj += (proj_base - x >= 0.0) as usize;
     }
+    let at = |p: usize| s[order[p] as usize];
     let fore = |q: usize, base: f64| -> Option<(usize, f64)> {
         if q >= n {
             return None;
         }
-        let d = ss[q] - base;
+        let d = at(q) - base;
         let mut best = order[q] as usize;
         for r in q + 1..n {
-            if ss[r] - base != d {
+            if at(r) - base != d {
                 break;
             }
             best = best.min(order[r] as usize);
@@ -144,10 +142,10 @@ pub fn neighbours_sorted(
         if q == 0 {
             return None;
         }
-        let d = base - ss[q - 1];
+        let d = base - at(q - 1);
         let mut best = order[q - 1] as usize;
         for r in (0..q - 1).rev() {
-            if base - ss[r] != d {
+            if base - at(r) != d {
                 break;
             }
             best = best.min(order[r] as usize);
