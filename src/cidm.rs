@@ -305,7 +305,8 @@ fn leaders_sorted(
     v_oth[last] = ring_v;
     if let EgoView::Main { s: s_e, v: v_e } = ego {
         // The ego is a candidate too, and wins ties (scene index 0): it leads a car when it is
-        // at or ahead of it and no farther than the car's own leader.
+        // at or ahead of it and no farther than the car's own leader. A pass of its own, which
+        // recomputes d: folded into the loop above it cost 4 % of a scalar env step.
         for p in 0..n {
             let i = order[p] as usize;
             let d_e = s_e - key[p];

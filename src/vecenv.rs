@@ -333,6 +333,22 @@ fn run_units<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
     }
 }
 
+/// `run_units` on `pool` when there is more than one task's worth of units (`grain`), else
+/// inline on the calling thread.
+fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
+    pool: Option<&rayon::ThreadPool>,
+    units: &mut [U],
+    per: usize,
+    view: OutView<'_>,
+    grain: usize,
+    leaf: &L,
+) {
+    match pool {
+        Some(p) if units.len() > grain => p.install(|| run_units(units, per, view, grain, leaf)),
+        _ => run_units(units, per, view, usize::MAX, leaf),
+    }
+}
+
 /// A serialisable snapshot of a `VecEnv` (see `VecEnv::snapshot`).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct VecEnvState {
@@ -455,12 +471,7 @@ impl VecEnv {
                     }
                 };
                 let grain = (slots.len() / (threads * 4)).max(MIN_SLOTS_PER_TASK);
-                match &self.pool {
-                    Some(p) if slots.len() > grain => {
-                        p.install(|| run_units(slots, 1, view, grain, &leaf))
-                    }
-                    _ => run_units(slots, 1, view, usize::MAX, &leaf),
-                }
+                run_pooled(self.pool.as_ref(), slots, 1, view, grain, &leaf);
             }
             State::Batch(chunks) => {
                 let leaf = |units: &mut [BatchChunk], mut v: OutView<'_>| {
@@ -472,12 +483,7 @@ impl VecEnv {
                     }
                 };
                 let grain = (chunks.len() / (threads * 4)).max(MIN_CHUNKS_PER_TASK);
-                match &self.pool {
-                    Some(p) if chunks.len() > grain => {
-                        p.install(|| run_units(chunks, LANES, view, grain, &leaf))
-                    }
-                    _ => run_units(chunks, LANES, view, usize::MAX, &leaf),
-                }
+                run_pooled(self.pool.as_ref(), chunks, LANES, view, grain, &leaf);
             }
         }
     }
