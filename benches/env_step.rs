@@ -1,10 +1,12 @@
 //! Criterion benchmarks of the simulator: the batch env step (n_envs 1, 64, 1024, 8192; 1 and 2
 //! threads; same-step autoreset with burn-in), the C-IDM kernel scalar versus SIMD on the same
-//! data, observation writing scalar versus SIMD, and one scalar scenario step.
+//! data (the literal O(n²) search on both sides, and the engines' own searches: the scalar
+//! sorted one against the batch engine's road-order one), observation writing scalar versus
+//! SIMD, and one scalar scenario step.
 //! Throughput is in env steps (or vehicle updates for the kernel), so reports read as rates.
 
 use coopmerge::batch::Chunk;
-use coopmerge::cidm::{cidm_accelerations, EgoView};
+use coopmerge::cidm::{cidm_accelerations, cidm_accelerations_sorted, EgoView};
 use coopmerge::config::{ScenarioConfig, MAX_CARS};
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
@@ -137,13 +139,57 @@ fn cidm_kernel(c: &mut Criterion) {
                     v: ch.ego_v,
                     main: ch.ego_main,
                 },
-                &ch.car_s[..n_max],
-                &ch.car_v[..n_max],
-                &ch.cooperation[..n_max],
-                &ch.desired_speed[..n_max],
+                &ch.car_s()[..n_max],
+                &ch.car_v()[..n_max],
+                &ch.cooperation()[..n_max],
+                &ch.desired_speed()[..n_max],
                 Default::default(),
                 &mut out[..n_max],
             );
+            black_box(&out);
+        })
+    });
+    g.bench_function("scalar_sorted", |b| {
+        let mut out = [0.0; MAX_CARS];
+        b.iter(|| {
+            for sc in black_box(&scs) {
+                let n = sc.n_cars();
+                cidm_accelerations_sorted(
+                    EgoView::Merge {
+                        s: sc.ego.s,
+                        v: sc.ego.v,
+                    },
+                    &sc.car_s()[..n],
+                    &sc.car_v[..n],
+                    &sc.cooperation[..n],
+                    &sc.desired_speed[..n],
+                    &sc.order()[..n],
+                    Default::default(),
+                    &mut out[..n],
+                );
+                black_box(&out);
+            }
+        })
+    });
+    g.bench_function("simd_f64x4_road_order", |b| {
+        let (mut out, mut idm) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
+        b.iter(|| {
+            let ch = black_box(&chunk);
+            let irregular = simd::cidm_accelerations_road_order::<false>(
+                EgoX4 {
+                    s: ch.ego_s,
+                    v: ch.ego_v,
+                    main: ch.ego_main,
+                },
+                &ch.car_s()[..n_max],
+                &ch.car_v()[..n_max],
+                &ch.cooperation()[..n_max],
+                &ch.desired_speed()[..n_max],
+                Default::default(),
+                &mut out[..n_max],
+                &mut idm[..n_max],
+            );
+            assert_eq!(irregular, 0, "the bench scenes have no ties");
             black_box(&out);
         })
     });

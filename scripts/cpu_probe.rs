@@ -1,6 +1,7 @@
 //! The arithmetic ceilings of this CPU, for reading the benchmarks in docs/benchmarks.md:
 //! how many f64 lane operations per second scalar code and 4-lane (f64x4, AVX) code can issue,
-//! and the f32 FMA peak that bounds the learners' matrix products.
+//! how many f64 divisions (the C-IDM's floor: it needs two or three per car), and the f32 FMA
+//! peak that bounds the learners' matrix products.
 //!
 //! Build and run (no dependencies):
 //!     rustc -O -C target-cpu=native scripts/cpu_probe.rs -o target/cpu_probe && target/cpu_probe
@@ -83,9 +84,57 @@ fn fma_f32x8() -> f64 {
     (N * 10 * 16) as f64 / t.elapsed().as_secs_f64()
 }
 
+/// 8 independent chains of divisions: scalar `vdivsd` (`WIDE` false) or 256-bit `vdivpd`.
+/// Dividing by 1.0 keeps the operands normal; division time does not depend on them here.
+fn divisions<const WIDE: bool>() -> f64 {
+    let n = N / 10;
+    let t = Instant::now();
+    unsafe {
+        if WIDE {
+            asm!(
+                "vbroadcastsd ymm15, [{one}]",
+                "vmovapd ymm0, ymm15", "vmovapd ymm1, ymm15", "vmovapd ymm2, ymm15",
+                "vmovapd ymm3, ymm15", "vmovapd ymm4, ymm15", "vmovapd ymm5, ymm15",
+                "vmovapd ymm6, ymm15", "vmovapd ymm7, ymm15",
+                "2:",
+                "vdivpd ymm0, ymm0, ymm15", "vdivpd ymm1, ymm1, ymm15",
+                "vdivpd ymm2, ymm2, ymm15", "vdivpd ymm3, ymm3, ymm15",
+                "vdivpd ymm4, ymm4, ymm15", "vdivpd ymm5, ymm5, ymm15",
+                "vdivpd ymm6, ymm6, ymm15", "vdivpd ymm7, ymm7, ymm15",
+                "dec {n}", "jnz 2b",
+                one = in(reg) &1.0f64,
+                n = inout(reg) n => _,
+                out("ymm0") _, out("ymm1") _, out("ymm2") _, out("ymm3") _, out("ymm4") _,
+                out("ymm5") _, out("ymm6") _, out("ymm7") _, out("ymm15") _,
+            );
+        } else {
+            asm!(
+                "vmovsd xmm15, [{one}]",
+                "vmovapd xmm0, xmm15", "vmovapd xmm1, xmm15", "vmovapd xmm2, xmm15",
+                "vmovapd xmm3, xmm15", "vmovapd xmm4, xmm15", "vmovapd xmm5, xmm15",
+                "vmovapd xmm6, xmm15", "vmovapd xmm7, xmm15",
+                "2:",
+                "vdivsd xmm0, xmm0, xmm15", "vdivsd xmm1, xmm1, xmm15",
+                "vdivsd xmm2, xmm2, xmm15", "vdivsd xmm3, xmm3, xmm15",
+                "vdivsd xmm4, xmm4, xmm15", "vdivsd xmm5, xmm5, xmm15",
+                "vdivsd xmm6, xmm6, xmm15", "vdivsd xmm7, xmm7, xmm15",
+                "dec {n}", "jnz 2b",
+                one = in(reg) &1.0f64,
+                n = inout(reg) n => _,
+                out("xmm0") _, out("xmm1") _, out("xmm2") _, out("xmm3") _, out("xmm4") _,
+                out("xmm5") _, out("xmm6") _, out("xmm7") _, out("xmm15") _,
+            );
+        }
+    }
+    (n * 8 * if WIDE { 4 } else { 1 }) as f64 / t.elapsed().as_secs_f64()
+}
+
 fn main() {
     let (s, v) = (scalar_f64(), simd_f64x4());
     println!("scalar f64 mul/add:   {:6.2} G lane-ops/s", s / 1e9);
     println!("f64x4 (AVX) mul/add:  {:6.2} G lane-ops/s  ({:.2}x scalar)", v / 1e9, v / s);
+    let (ds, dv) = (divisions::<false>(), divisions::<true>());
+    println!("scalar f64 division:  {:6.3} G lane-ops/s", ds / 1e9);
+    println!("f64x4 (AVX) division: {:6.3} G lane-ops/s  ({:.2}x scalar)", dv / 1e9, dv / ds);
     println!("f32x8 FMA peak:       {:6.1} GFLOP/s per core", fma_f32x8() / 1e9);
 }

@@ -14,7 +14,16 @@ use crate::observation::OBS_DIM;
 use crate::scenario::{Ego, Scenario, StepOutcome};
 use crate::simd::{self, EgoX4, F, LANES};
 
-/// Four scenarios in SIMD layout. Absent cars sit at s = +inf.
+/// Four scenarios in SIMD layout, cars in *road order*: in each lane the present cars fill slots
+/// `0..n`, and the car in slot k + 1 (slot 0 after the last one) is the next car ahead along the
+/// ring, so a car's leader is its next slot (`simd::cidm_accelerations_road_order`) instead of
+/// the result of an O(n²) scan. `car_id` keeps each slot's car index: outputs are in id order,
+/// and ties go to the lowest index as in the scalar engine. A wrap keeps the ring order; a car
+/// passing another breaks it, and `step` then sorts that lane again. Absent cars sit at
+/// s = +inf with id +inf.
+///
+/// The car columns are read through accessors and written only by the chunk's own methods, so
+/// that the road order and the cached `tie_free` lanes stay true.
 #[derive(Debug, Clone, Copy)]
 pub struct Chunk {
     pub ego_s: F,
@@ -22,12 +31,17 @@ pub struct Chunk {
     pub ego_a: F,
     /// all-ones lanes where the ego is on the main lane
     pub ego_main: F,
-    pub car_s: [F; MAX_CARS],
-    pub car_v: [F; MAX_CARS],
-    pub car_a: [F; MAX_CARS],
-    pub cooperation: [F; MAX_CARS],
-    pub desired_speed: [F; MAX_CARS],
+    car_s: [F; MAX_CARS],
+    car_v: [F; MAX_CARS],
+    car_a: [F; MAX_CARS],
+    cooperation: [F; MAX_CARS],
+    desired_speed: [F; MAX_CARS],
+    /// the car index (id) of each slot, as f64
+    car_id: [F; MAX_CARS],
     pub t: [u32; LANES],
+    /// bitmask of the lanes known to be in road order with no two cars within 1e-9 m (then
+    /// the neighbour searches need no tie-break; `simd::road_order_check`), set by a step
+    tie_free: u32,
 }
 
 fn set_lane(x: &mut F, lane: usize, value: f64) {
@@ -52,7 +66,9 @@ impl Default for Chunk {
             car_a: [F::ZERO; MAX_CARS],
             cooperation: [F::ZERO; MAX_CARS],
             desired_speed: [F::ZERO; MAX_CARS],
+            car_id: [F::splat(f64::INFINITY); MAX_CARS],
             t: [0; LANES],
+            tie_free: 0,
         };
         // Padding lanes hold an empty road with the ego at rest: they never end.
         for l in 0..LANES {
@@ -63,7 +79,32 @@ impl Default for Chunk {
 }
 
 impl Chunk {
-    /// Store `sc` in `lane`.
+    /// Main-lane s of each slot's car per lane, m (+inf where absent).
+    pub fn car_s(&self) -> &[F; MAX_CARS] {
+        &self.car_s
+    }
+
+    /// Speed of each slot's car, m/s.
+    pub fn car_v(&self) -> &[F; MAX_CARS] {
+        &self.car_v
+    }
+
+    /// Cooperation level of each slot's car.
+    pub fn cooperation(&self) -> &[F; MAX_CARS] {
+        &self.cooperation
+    }
+
+    /// Desired speed of each slot's car, m/s.
+    pub fn desired_speed(&self) -> &[F; MAX_CARS] {
+        &self.desired_speed
+    }
+
+    /// Car index (id) of each slot, as f64 (+inf where absent).
+    pub fn car_id(&self) -> &[F; MAX_CARS] {
+        &self.car_id
+    }
+
+    /// Store `sc` in `lane`, its cars in road order from the rear-most.
     pub fn write_lane(&mut self, lane: usize, sc: &Scenario) {
         set_lane(&mut self.ego_s, lane, sc.ego.s);
         set_lane(&mut self.ego_v, lane, sc.ego.v);
@@ -77,39 +118,32 @@ impl Chunk {
                 0.0
             },
         );
-        for k in 0..MAX_CARS {
-            let present = k < sc.n_cars();
+        let order = sc.order();
+        for p in 0..MAX_CARS {
+            let car = (p < sc.n_cars()).then(|| order[p] as usize);
+            let field = |x: &[f64; MAX_CARS], absent: f64| car.map_or(absent, |k| x[k]);
+            set_lane(&mut self.car_s[p], lane, field(sc.car_s(), f64::INFINITY));
+            set_lane(&mut self.car_v[p], lane, field(&sc.car_v, 0.0));
+            set_lane(&mut self.car_a[p], lane, field(&sc.car_a, 0.0));
+            set_lane(&mut self.cooperation[p], lane, field(&sc.cooperation, 0.0));
             set_lane(
-                &mut self.car_s[k],
+                &mut self.desired_speed[p],
                 lane,
-                if present {
-                    sc.car_s()[k]
-                } else {
-                    f64::INFINITY
-                },
+                field(&sc.desired_speed, 0.0),
             );
             set_lane(
-                &mut self.car_v[k],
+                &mut self.car_id[p],
                 lane,
-                if present { sc.car_v[k] } else { 0.0 },
-            );
-            set_lane(
-                &mut self.car_a[k],
-                lane,
-                if present { sc.car_a[k] } else { 0.0 },
-            );
-            set_lane(
-                &mut self.cooperation[k],
-                lane,
-                if present { sc.cooperation[k] } else { 0.0 },
-            );
-            set_lane(
-                &mut self.desired_speed[k],
-                lane,
-                if present { sc.desired_speed[k] } else { 0.0 },
+                car.map_or(f64::INFINITY, |k| k as f64),
             );
         }
         self.t[lane] = sc.t;
+        self.tie_free &= !(1 << lane);
+    }
+
+    /// Sort the cars of `lane` by (s, id) again (after a pass broke the road order).
+    fn sort_lane(&mut self, lane: usize) {
+        self.write_lane(lane, &self.read_lane(lane));
     }
 
     /// Copy the scenario of `lane` out (with its hidden driver parameters).
@@ -125,18 +159,27 @@ impl Chunk {
             v: self.ego_v.to_array()[lane],
             a: self.ego_a.to_array()[lane],
         };
-        for k in 0..MAX_CARS {
-            let s = self.car_s[k].to_array()[lane];
+        // Slots hold the cars in road order; the scenario holds them in id order.
+        let mut cars = [(0.0, 0.0, 0.0, 0.0, 0.0); MAX_CARS];
+        let mut n = 0;
+        for p in 0..MAX_CARS {
+            let s = self.car_s[p].to_array()[lane];
             if s == f64::INFINITY {
                 break;
             }
-            sc.push_car(
+            let k = self.car_id[p].to_array()[lane] as usize;
+            cars[k] = (
                 s,
-                self.car_v[k].to_array()[lane],
-                self.cooperation[k].to_array()[lane],
-                self.desired_speed[k].to_array()[lane],
+                self.car_v[p].to_array()[lane],
+                self.cooperation[p].to_array()[lane],
+                self.desired_speed[p].to_array()[lane],
+                self.car_a[p].to_array()[lane],
             );
-            sc.car_a[k] = self.car_a[k].to_array()[lane];
+            n += 1;
+        }
+        for (k, &(s, v, c, d, a)) in cars[..n].iter().enumerate() {
+            sc.push_car(s, v, c, d);
+            sc.car_a[k] = a;
         }
         sc.t = self.t[lane];
         sc
@@ -151,11 +194,17 @@ impl Chunk {
         n_max: usize,
     ) -> [StepOutcome; LANES] {
         let acc = self.accelerations(cfg, n_max);
-        self.step_with(actions, &acc, cfg, n_max)
+        let (outcomes, mut broken) = self.advance(actions, &acc, cfg, n_max);
+        while broken != 0 {
+            self.sort_lane(broken.trailing_zeros() as usize);
+            broken &= broken - 1;
+        }
+        outcomes
     }
 
     /// `step` with the cars' accelerations already computed from the current scenes (the C-IDM
-    /// reads only positions and speeds, never the ego's new acceleration).
+    /// reads only positions and speeds, never the ego's new acceleration). The slots stay where
+    /// they are, in road order or not.
     pub fn step_with(
         &mut self,
         actions: &[u8],
@@ -163,6 +212,17 @@ impl Chunk {
         cfg: &ScenarioConfig,
         n_max: usize,
     ) -> [StepOutcome; LANES] {
+        self.advance(actions, acc, cfg, n_max).0
+    }
+
+    /// `step_with`, also returning the lanes whose slots left road order.
+    fn advance(
+        &mut self,
+        actions: &[u8],
+        acc: &[F; MAX_CARS],
+        cfg: &ScenarioConfig,
+        n_max: usize,
+    ) -> ([StepOutcome; LANES], u32) {
         let mut a = self.ego_a.to_array();
         for (l, &act) in actions.iter().enumerate() {
             a[l] = action_map(a[l], act);
@@ -175,6 +235,8 @@ impl Chunk {
             &mut self.car_a[..n_max],
             &acc[..n_max],
         );
+        let (broken, close) = simd::road_order_check(&self.car_s[..n_max]);
+        self.tie_free = !(broken | close) & ((1 << LANES) - 1);
         let (s_new, main_new) = simd::advance_ego(self.ego_main, self.ego_s, ds);
         self.ego_s = s_new;
         self.ego_v = v_new;
@@ -213,7 +275,7 @@ impl Chunk {
             }
             *o = StepOutcome::new(goal, collision, self.t[l], cfg);
         }
-        out
+        (out, broken)
     }
 
     /// Raw features of the four scenarios (rows of 15 slots).
@@ -238,6 +300,8 @@ impl Chunk {
             &self.car_s[..n_max],
             &self.car_v[..n_max],
             &self.cooperation[..n_max],
+            &self.car_id[..n_max],
+            self.tie_free != (1 << LANES) - 1,
             observe_cooperation,
             &mut roles,
         );
@@ -288,12 +352,8 @@ impl Chunk {
         n_max: usize,
     ) -> ([F; MAX_CARS], [F; MAX_CARS]) {
         let (mut acc, mut idm) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
-        simd::cidm_accelerations_and_idm(
-            EgoX4 {
-                s: self.ego_s,
-                v: self.ego_v,
-                main: self.ego_main,
-            },
+        let irregular = simd::cidm_accelerations_road_order::<true>(
+            self.ego_x4(),
             &self.car_s[..n_max],
             &self.car_v[..n_max],
             &self.cooperation[..n_max],
@@ -302,48 +362,77 @@ impl Chunk {
             &mut acc[..n_max],
             &mut idm[..n_max],
         );
+        if irregular != 0 {
+            self.literal_accelerations(irregular, cfg, n_max, &mut acc, &mut idm);
+        }
         (acc, idm)
     }
 
-    /// All four lanes copied out at once (one transposition per field).
-    pub fn read_lanes(&self) -> [Scenario; LANES] {
-        let tr = |x: &[F; MAX_CARS]| -> [[f64; LANES]; MAX_CARS] {
-            std::array::from_fn(|k| x[k].to_array())
+    fn ego_x4(&self) -> EgoX4 {
+        EgoX4 {
+            s: self.ego_s,
+            v: self.ego_v,
+            main: self.ego_main,
+        }
+    }
+
+    /// The lanes of bitmask `lanes` by the literal O(n²) search (`simd::cidm_accelerations`):
+    /// their cars gathered into id order, the literal's tie order, and the results put back
+    /// into their slots. For the rare scenes the road-order shortcut cannot take (ties, or a
+    /// pass in this step).
+    fn literal_accelerations(
+        &self,
+        lanes: u32,
+        cfg: &ScenarioConfig,
+        n_max: usize,
+        acc: &mut [F; MAX_CARS],
+        idm: &mut [F; MAX_CARS],
+    ) {
+        let mut by_id = *self;
+        let slots_of = |l: usize| {
+            (0..n_max)
+                .take_while(move |&p| self.car_s[p].to_array()[l] != f64::INFINITY)
+                .map(move |p| (p, self.car_id[p].to_array()[l] as usize))
         };
-        let (s, v, a, c, d) = (
-            tr(&self.car_s),
-            tr(&self.car_v),
-            tr(&self.car_a),
-            tr(&self.cooperation),
-            tr(&self.desired_speed),
-        );
-        let (es, ev, ea) = (
-            self.ego_s.to_array(),
-            self.ego_v.to_array(),
-            self.ego_a.to_array(),
-        );
-        std::array::from_fn(|l| {
-            let mut sc = Scenario::empty();
-            sc.ego = Ego {
-                lane: if mask_bit(self.ego_main, l) {
-                    Lane::Main
-                } else {
-                    Lane::Merge
-                },
-                s: es[l],
-                v: ev[l],
-                a: ea[l],
-            };
-            for k in 0..MAX_CARS {
-                if s[k][l] == f64::INFINITY {
-                    break;
-                }
-                sc.push_car(s[k][l], v[k][l], c[k][l], d[k][l]);
-                sc.car_a[k] = a[k][l];
+        let lane_of = |x: &F, l: usize| x.to_array()[l];
+        for l in (0..LANES).filter(|l| lanes >> l & 1 != 0) {
+            for (p, k) in slots_of(l) {
+                set_lane(&mut by_id.car_s[k], l, lane_of(&self.car_s[p], l));
+                set_lane(&mut by_id.car_v[k], l, lane_of(&self.car_v[p], l));
+                set_lane(
+                    &mut by_id.cooperation[k],
+                    l,
+                    lane_of(&self.cooperation[p], l),
+                );
+                set_lane(
+                    &mut by_id.desired_speed[k],
+                    l,
+                    lane_of(&self.desired_speed[p], l),
+                );
             }
-            sc.t = self.t[l];
-            sc
-        })
+        }
+        let (mut acc_id, mut idm_id) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
+        simd::cidm_accelerations_and_idm(
+            self.ego_x4(),
+            &by_id.car_s[..n_max],
+            &by_id.car_v[..n_max],
+            &by_id.cooperation[..n_max],
+            &by_id.desired_speed[..n_max],
+            cfg.idm_negative_gap,
+            &mut acc_id[..n_max],
+            &mut idm_id[..n_max],
+        );
+        for l in (0..LANES).filter(|l| lanes >> l & 1 != 0) {
+            for (p, k) in slots_of(l) {
+                set_lane(&mut acc[p], l, lane_of(&acc_id[k], l));
+                set_lane(&mut idm[p], l, lane_of(&idm_id[k], l));
+            }
+        }
+    }
+
+    /// All four lanes copied out.
+    pub fn read_lanes(&self) -> [Scenario; LANES] {
+        std::array::from_fn(|l| self.read_lane(l))
     }
 
     /// The belief updater's evidence for the transition of each lane from `self` (the
@@ -373,13 +462,17 @@ impl Chunk {
         let mut out: [Evidence; LANES] =
             std::array::from_fn(|l| Evidence::new(likelihood_of(sq[l]), ttm_b[l]));
         let m = actions.len();
+        // Slot k holds a different car in each lane: the evidence is indexed by car id.
+        let mut id = [0; LANES];
         for k in 0..n_max {
             let (s_prev, v_prev) = (self.car_s[k].to_array(), self.car_v[k].to_array());
             let (a_n, a_y) = (a_no[k].to_array(), common.car_a[k].to_array());
+            let ids = self.car_id[k].to_array();
             let mut differs = [false; LANES];
             for l in 0..m {
                 if s_prev[l] != f64::INFINITY {
-                    out[l].ttm_a[k] = (MAIN_LANE_LENGTH - s_prev[l]) / v_prev[l];
+                    id[l] = ids[l] as usize;
+                    out[l].ttm_a[id[l]] = (MAIN_LANE_LENGTH - s_prev[l]) / v_prev[l];
                     differs[l] = a_n[l].to_bits() != a_y[l].to_bits();
                 }
             }
@@ -395,10 +488,11 @@ impl Chunk {
             alt.car_s[k] = mask.select(s_k[0], common.car_s[k]);
             alt.car_v[k] = mask.select(v_k[0], common.car_v[k]);
             alt.car_a[k] = mask.select(a_k[0], common.car_a[k]);
+            alt.tie_free = 0;
             let sq_alt = simd::squared_distance(&y, &alt.features_raw(false, n_max)).to_array();
             for l in (0..m).filter(|&l| differs[l]) {
-                out[l].l_no[k] = likelihood_of(sq_alt[l]);
-                out[l].differs[k] = true;
+                out[l].l_no[id[l]] = likelihood_of(sq_alt[l]);
+                out[l].differs[id[l]] = true;
             }
         }
         out

@@ -12,7 +12,7 @@ use crate::cidm::{
     COMFORTABLE_DECELERATION, DYNAMIC_DENOMINATOR, MAX_ACCELERATION, MAX_DECELERATION, MERGE_GATE,
     MIN_GAP, TIME_HEADWAY,
 };
-use crate::config::NegativeGap;
+use crate::config::{NegativeGap, MAX_CARS};
 use crate::geometry::{
     CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, MERGE_LANE_LENGTH, MERGE_LANE_START,
     RING_LENGTH, ROAD_END, WRAP_S,
@@ -140,9 +140,7 @@ fn cidm_kernel<const IDM: bool>(
         ring_s = lt.select(s[k], ring_s);
         ring_v = lt.select(v[k], ring_v);
     }
-    let gate = ego.main.simd_eq(zero) & ego.s.simd_ge(sp(MERGE_GATE));
-    let ttm_b = (sp(CIDM_MERGE_LANE_LENGTH) - ego.s) / ego.v;
-    let ttm_b_inf = ttm_b.simd_eq(inf);
+    let merging = MergingX4::new(ego);
     for i in 0..n {
         let s_i = s[i];
         let v_i = v[i];
@@ -168,25 +166,220 @@ fn cidm_kernel<const IDM: bool>(
         if IDM {
             idm_out[i] = a_idm;
         }
-        out[i] = if gate.any() {
-            let ttm_a = (sp(MAIN_LANE_LENGTH) - s_i) / v_i;
-            let ignore = ttm_a.simd_lt(zero) | ttm_a.simd_lt(ttm_b) | ttm_b_inf;
-            let yields = gate & ttm_b.simd_lt(cooperation[i] * ttm_a);
-            let yields = ignore.select(zero, yields);
-            if yields.any() {
-                let g_m = sp(MAIN_LANE_LENGTH) + (ego.s - sp(CIDM_MERGE_LANE_LENGTH))
-                    - s_i
-                    - sp(CAR_LENGTH);
-                let a_merge = idm_acceleration(v_i, ego.v, g_m, desired_speed[i], negative_gap);
-                let take = yields & a_merge.simd_lt(a_idm);
-                take.select(a_merge, a_idm)
-            } else {
-                a_idm
-            }
-        } else {
-            a_idm
-        };
+        out[i] = a_idm;
     }
+    yield_pass(
+        s,
+        v,
+        cooperation,
+        desired_speed,
+        &merging,
+        negative_gap,
+        out,
+    );
+}
+
+/// The merging vehicle of 4 scenarios as the C-IDM sees it (spec 5.3 steps 1-2).
+struct MergingX4 {
+    ego: EgoX4,
+    /// lanes where the ego is on the ramp at s >= 20 m
+    gate: F,
+    /// the ego's time to merge
+    ttm_b: F,
+    ttm_b_inf: F,
+}
+
+impl MergingX4 {
+    #[inline(always)]
+    fn new(ego: EgoX4) -> Self {
+        let ttm_b = (sp(CIDM_MERGE_LANE_LENGTH) - ego.s) / ego.v;
+        MergingX4 {
+            ego,
+            gate: ego.main.simd_eq(sp(0.0)) & ego.s.simd_ge(sp(MERGE_GATE)),
+            ttm_b,
+            ttm_b_inf: ttm_b.simd_eq(sp(f64::INFINITY)),
+        }
+    }
+}
+
+/// The yielding rule (spec 5.3 steps 3-5) over every car, on top of their IDM accelerations
+/// in `out`. Two passes, as in the scalar `cidm_accelerations_sorted`: which cars yield in any
+/// lane (one division each, branch-free, so the divisions of consecutive cars overlap), then
+/// the second IDM for those cars only. A branch per car on "does any lane yield" mispredicted
+/// often enough to serialise the divisions.
+#[inline(always)]
+fn yield_pass(
+    s: &[F],
+    v: &[F],
+    cooperation: &[F],
+    desired_speed: &[F],
+    m: &MergingX4,
+    negative_gap: NegativeGap,
+    out: &mut [F],
+) {
+    if !m.gate.any() {
+        return;
+    }
+    let zero = sp(0.0);
+    let mut yields = [zero; MAX_CARS];
+    let mut any: u32 = 0;
+    for i in 0..s.len() {
+        let ttm_a = (sp(MAIN_LANE_LENGTH) - s[i]) / v[i];
+        let ignore = ttm_a.simd_lt(zero) | ttm_a.simd_lt(m.ttm_b) | m.ttm_b_inf;
+        let y = m.gate & m.ttm_b.simd_lt(cooperation[i] * ttm_a);
+        yields[i] = ignore.select(zero, y);
+        any |= ((yields[i].to_bitmask() != 0) as u32) << i;
+    }
+    while any != 0 {
+        let i = any.trailing_zeros() as usize;
+        any &= any - 1;
+        let g_m =
+            sp(MAIN_LANE_LENGTH) + (m.ego.s - sp(CIDM_MERGE_LANE_LENGTH)) - s[i] - sp(CAR_LENGTH);
+        let a_merge = idm_acceleration(v[i], m.ego.v, g_m, desired_speed[i], negative_gap);
+        let take = yields[i] & a_merge.simd_lt(out[i]);
+        out[i] = take.select(a_merge, out[i]);
+    }
+}
+
+/// Twin of `cidm::cidm_accelerations_sorted` for 4 scenarios whose cars sit in *road order*:
+/// in each lane the present cars fill slots `0..n_l`, and the car in slot k + 1 (slot 0 after
+/// the last present slot) is the next car ahead along the ring. The leader search is then one
+/// comparison per car instead of the literal O(n²) scan: a car's leader is the next slot,
+/// except for the front-most car (the one slot where s falls), which takes the ring rule; the
+/// ego leads a car when it is at or ahead of it and no farther than that next car. The
+/// argument is `cidm_accelerations_sorted`'s: d = s_j - s_i is monotone in s_j.
+///
+/// Returns the bitmask of lanes where that shortcut is not the literal answer and the caller
+/// must recompute: two cars at one s, two candidates at one rounded distance, a single car, or
+/// slots that are not in road order (not exactly one fall of s around the ring). `out` and
+/// `idm_out` hold garbage in those lanes.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn cidm_accelerations_road_order<const IDM: bool>(
+    ego: EgoX4,
+    s: &[F],
+    v: &[F],
+    cooperation: &[F],
+    desired_speed: &[F],
+    negative_gap: NegativeGap,
+    out: &mut [F],
+    idm_out: &mut [F],
+) -> u32 {
+    let n = s.len();
+    if n == 0 {
+        return 0;
+    }
+    let inf = sp(f64::INFINITY);
+    let zero = sp(0.0);
+    let one = sp(1.0);
+    let ego_cand_s = ego.main.select(ego.s, inf);
+    let mut ring_s = ego_cand_s;
+    let mut ring_v = ego.main.select(ego.v, zero);
+    for k in 0..n {
+        let lt = s[k].simd_lt(ring_s);
+        ring_s = lt.select(s[k], ring_s);
+        ring_v = lt.select(v[k], ring_v);
+    }
+    let merging = MergingX4::new(ego);
+    // The next car of every slot, with the lane's last present slot wrapping to slot 0.
+    let mut last = [zero; MAX_CARS];
+    let mut next_s = [inf; MAX_CARS];
+    let mut next_v = [zero; MAX_CARS];
+    for k in 0..n {
+        let present = s[k].simd_lt(inf);
+        if k + 1 < n {
+            last[k] = present & s[k + 1].simd_eq(inf);
+            next_s[k] = last[k].select(s[0], s[k + 1]);
+            next_v[k] = last[k].select(v[0], v[k + 1]);
+        } else {
+            last[k] = present;
+            next_s[k] = s[0];
+            next_v[k] = v[0];
+        }
+    }
+    let mut falls = zero;
+    let mut ties = zero;
+    for k in 0..n {
+        let s_i = s[k];
+        let v_i = v[k];
+        let present = s_i.simd_lt(inf);
+        let d = next_s[k] - s_i;
+        let front = present & d.simd_lt(zero);
+        falls += front & one;
+        // The candidate after the next one: its rounded distance may tie with d.
+        let after = if k + 1 < n {
+            last[k].select(next_s[0], next_s[k + 1])
+        } else {
+            next_s[0]
+        };
+        ties |= present & (d.simd_eq(zero) | (after - s_i).simd_eq(d));
+        let g = front.select(sp(RING_LENGTH) - s_i + ring_s, d - sp(CAR_LENGTH));
+        let v_oth = front.select(ring_v, next_v[k]);
+        let d_e = ego_cand_s - s_i;
+        let ego_leads = ego.main & d_e.simd_ge(zero) & (front | d_e.simd_le(d));
+        let g = ego_leads.select(d_e - sp(CAR_LENGTH), g);
+        let v_oth = ego_leads.select(ego.v, v_oth);
+        let a_idm = idm_acceleration(v_i, v_oth, g, desired_speed[k], negative_gap);
+        if IDM {
+            idm_out[k] = a_idm;
+        }
+        out[k] = a_idm;
+    }
+    yield_pass(
+        s,
+        v,
+        cooperation,
+        desired_speed,
+        &merging,
+        negative_gap,
+        out,
+    );
+    let has_cars = s[0].simd_lt(inf);
+    ((has_cars & falls.simd_ne(one)) | ties).to_bitmask()
+}
+
+/// Two bitmasks over the lanes of cars in slots `0..n`: those not in road order (with two or
+/// more cars, s must fall exactly once around the ring, at the front-most car; a wrap keeps
+/// the ring order, only a pass breaks it), and those where two cars in neighbouring slots are
+/// within 1e-9 m. A lane in neither has no two cars within 1e-9 m of each other, while
+/// s - base rounds by at most 2⁻⁴⁴ m (|s - base| < 512 m): no two cars are ever at one
+/// rounded distance from a base, so the neighbour searches need no tie-break
+/// (`features_raw`'s `ties_possible`).
+#[inline]
+pub fn road_order_check(s: &[F]) -> (u32, u32) {
+    let n = s.len();
+    if n == 0 {
+        return (0, 0);
+    }
+    let inf = sp(f64::INFINITY);
+    let zero = sp(0.0);
+    let one = sp(1.0);
+    let mut falls = zero;
+    let mut close = zero;
+    let mut present = s[0].simd_lt(inf);
+    for k in 0..n {
+        let (next, next_present) = if k + 1 < n {
+            (s[k + 1], s[k + 1].simd_lt(inf))
+        } else {
+            (inf, zero)
+        };
+        // The last present slot's next car is slot 0's.
+        let d = next_present.select(next, s[0]) - s[k];
+        falls += (present & d.simd_lt(zero)) & one;
+        close |= present & d.abs().simd_le(sp(1e-9));
+        present = next_present;
+    }
+    let several = if n > 1 { s[1].simd_lt(inf) } else { zero };
+    (
+        (several & falls.simd_ne(one)).to_bitmask(),
+        close.to_bitmask(),
+    )
+}
+
+/// The first bitmask of `road_order_check`: lanes whose slots are not in road order.
+#[inline]
+pub fn road_order_breaks(s: &[F]) -> u32 {
+    road_order_check(s).0
 }
 
 /// Twin of `scenario::kinematics`.
@@ -254,7 +447,11 @@ pub fn broad_phase_mask(ex: F, ey: F, s_car: F) -> u32 {
 }
 
 /// Twin of `observation::features_raw`: the raw 15 features of 4 scenarios, one row per slot.
-/// With `INDEX`, `roles` receives each role's car index per lane (-1 when absent).
+/// `ids` holds each slot's car index: with `ties_possible`, ties of distance go to the lowest
+/// index, as in the scalar searches over id order, whatever order the slots are in; without
+/// (the caller knows from `road_order_check` that no two cars are close), the searches skip
+/// that comparison. With `INDEX`, `roles` receives each role's car index per lane (-1 when
+/// absent).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn features_raw<const INDEX: bool>(
@@ -265,10 +462,11 @@ pub fn features_raw<const INDEX: bool>(
     s: &[F],
     v: &[F],
     cooperation: &[F],
+    ids: &[F],
+    ties_possible: bool,
     observe_cooperation: bool,
     roles: &mut [F; 4],
 ) -> [F; OBS_DIM] {
-    let inf = sp(f64::INFINITY);
     let zero = sp(0.0);
     let (x_e, _) = ego_x(ego_main, ego_s);
     let near_base = ego_main.select(ego_s, sp(MAIN_LANE_LENGTH));
@@ -277,39 +475,60 @@ pub fn features_raw<const INDEX: bool>(
     rows[0] = ego_main.select(ego_s - sp(MAIN_LANE_LENGTH), ego_s - sp(MERGE_LANE_LENGTH));
     rows[1] = ego_v;
     rows[2] = ego_a;
-    // (base, fore?) per role in layout order: front, fore_main, rear_main, merge.
-    let searches = [
-        (near_base, true),
-        (proj_base, true),
-        (proj_base, false),
-        (near_base, false),
-    ];
-    for (r, (base, fore)) in searches.into_iter().enumerate() {
-        let mut best_d = inf;
-        let mut best_v = zero;
-        let mut best_c = zero;
-        let mut best_k = sp(-1.0);
-        for k in 0..s.len() {
-            let d = if fore { s[k] - base } else { base - s[k] };
-            let ok = d.simd_ge(zero) & d.simd_lt(best_d);
-            best_d = ok.select(d, best_d);
-            best_v = ok.select(v[k], best_v);
-            if observe_cooperation {
-                best_c = ok.select(cooperation[k], best_c);
-            }
-            if INDEX {
-                best_k = ok.select(sp(k as f64), best_k);
-            }
-        }
+    let bases = [near_base, proj_base];
+    let found = if ties_possible {
+        neighbour_search::<true>(s, v, cooperation, ids, bases, observe_cooperation)
+    } else {
+        neighbour_search::<false>(s, v, cooperation, ids, bases, observe_cooperation)
+    };
+    for (r, (d, v, c, k)) in found.into_iter().enumerate() {
+        let found = d.simd_lt(sp(f64::INFINITY));
         if INDEX {
-            roles[r] = best_k;
+            roles[r] = found.select(k, sp(-1.0));
         }
-        let found = best_d.simd_lt(inf);
-        rows[3 + 3 * r] = found.select(best_d, sp(ABSENT));
-        rows[4 + 3 * r] = found.select(best_v, sp(ABSENT));
-        rows[5 + 3 * r] = found.select(best_c, zero);
+        rows[3 + 3 * r] = found.select(d, sp(ABSENT));
+        rows[4 + 3 * r] = found.select(v, sp(ABSENT));
+        rows[5 + 3 * r] = found.select(c, zero);
     }
     rows
+}
+
+/// The four neighbour searches of spec 6.1 in layout order (front, fore_main, rear_main,
+/// merge: fore of `bases[0]`, fore and rear of `bases[1]`, rear of `bases[0]`), interleaved
+/// so that their four dependency chains overlap. Each gives (distance, speed, cooperation,
+/// car index), distance +inf when no car qualifies. With `TIES`, equal distances go to the
+/// lowest car index; without, to the first slot (exact when no two distances tie).
+#[inline(always)]
+fn neighbour_search<const TIES: bool>(
+    s: &[F],
+    v: &[F],
+    cooperation: &[F],
+    ids: &[F],
+    bases: [F; 2],
+    observe_cooperation: bool,
+) -> [(F, F, F, F); 4] {
+    let inf = sp(f64::INFINITY);
+    let zero = sp(0.0);
+    let mut best = [(inf, zero, zero, inf); 4];
+    for k in 0..s.len() {
+        let (f0, f1) = (s[k] - bases[0], s[k] - bases[1]);
+        let ds = [f0, f1, bases[1] - s[k], bases[0] - s[k]];
+        for (b, d) in best.iter_mut().zip(ds) {
+            let closer = if TIES {
+                d.simd_lt(b.0) | (d.simd_eq(b.0) & ids[k].simd_lt(b.3))
+            } else {
+                d.simd_lt(b.0)
+            };
+            let ok = d.simd_ge(zero) & closer;
+            b.0 = ok.select(d, b.0);
+            b.1 = ok.select(v[k], b.1);
+            if observe_cooperation {
+                b.2 = ok.select(cooperation[k], b.2);
+            }
+            b.3 = ok.select(ids[k], b.3);
+        }
+    }
+    best
 }
 
 /// Twin of `observation::normalise`: writes lane l of raw `rows` into `out[l]` (a row of 15)

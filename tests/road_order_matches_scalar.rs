@@ -1,0 +1,247 @@
+//! The batch engine keeps each lane's cars in road order (slot k + 1 is the car ahead of slot
+//! k) and takes every leader from the next slot; it still agrees bit for bit with the scalar
+//! engine from any scene: equal positions, rounded-distance ties, a single car, a wrap, and a
+//! car passing another (which breaks the road order until the lane is sorted again). Spec 5.2
+//! (leaders and the ring rule) and 6.1 (neighbour roles, ties to the lowest index).
+
+use coopmerge::batch::Chunk;
+use coopmerge::config::{NegativeGap, ScenarioConfig, MAX_CARS};
+use coopmerge::geometry::Lane;
+use coopmerge::observation::{neighbours, OBS_DIM};
+use coopmerge::scenario::{Ego, Scenario};
+use coopmerge::simd::{road_order_breaks, LANES};
+use proptest::prelude::*;
+
+/// Positions from a small pool (exact ties are common), nudged by a few ulps (rounded-distance
+/// ties between distinct positions occur too).
+fn positions() -> impl Strategy<Value = Vec<f64>> {
+    let pool = prop::sample::select(vec![
+        0.0,
+        0.1,
+        1.0 / 3.0,
+        2.5,
+        12.0,
+        50.0,
+        96.0,
+        99.9,
+        100.0,
+        100.0 + 1e-13,
+        120.0,
+        147.9,
+    ]);
+    prop::collection::vec((pool, 0u64..4), 0..=MAX_CARS).prop_map(|v| {
+        v.into_iter()
+            .map(|(s, ulps)| (0..ulps).fold(s, |x: f64, _| x.next_up()))
+            .collect()
+    })
+}
+
+fn ego() -> impl Strategy<Value = Ego> {
+    let speed = 0.0..8.0f64;
+    prop_oneof![
+        (0.0..49.99f64, speed.clone()).prop_map(|(s, v)| Ego {
+            lane: Lane::Merge,
+            s,
+            v,
+            a: 0.0
+        }),
+        (
+            prop::sample::select(vec![96.0, 100.0, 110.0, 120.0, 147.9]),
+            speed
+        )
+            .prop_map(|(s, v)| Ego {
+                lane: Lane::Main,
+                s,
+                v,
+                a: 0.0
+            }),
+    ]
+}
+
+fn scene() -> impl Strategy<Value = Scenario> {
+    (positions(), ego(), any::<u64>()).prop_map(|(s, ego, seed)| {
+        let cars: Vec<(f64, f64, f64, f64)> = s
+            .iter()
+            .enumerate()
+            .map(|(k, &s)| {
+                let bits = seed.rotate_left(5 * k as u32);
+                (
+                    s,
+                    (bits & 7) as f64 * 0.9,
+                    (bits >> 3 & 1) as f64,
+                    4.0 + (bits >> 4) as f64 % 3.0,
+                )
+            })
+            .collect();
+        Scenario::with_cars(ego, &cars)
+    })
+}
+
+/// Step the four scenes in one chunk and alone in the scalar engine, once per entry of
+/// `actions`, comparing state, outcomes, observations and neighbour roles after every step;
+/// returns the chunk.
+fn check_chunk_against_scalar(
+    mut scs: [Scenario; LANES],
+    actions: &[[u8; LANES]],
+    cfg: &ScenarioConfig,
+) -> Result<Chunk, TestCaseError> {
+    let mut chunk = Chunk::default();
+    for (l, sc) in scs.iter().enumerate() {
+        chunk.write_lane(l, sc);
+    }
+    for (step, acts) in actions.iter().enumerate() {
+        let outcomes = chunk.step(acts, cfg, MAX_CARS);
+        let mut rows = [[0.0f32; OBS_DIM]; LANES];
+        let roles = {
+            let mut views: Vec<&mut [f32]> = rows.iter_mut().map(|r| &mut r[..]).collect();
+            chunk.observe_with_roles(cfg.observe_cooperation, MAX_CARS, &mut views)
+        };
+        for l in 0..LANES {
+            let o = scs[l].step(acts[l], cfg);
+            let got = chunk.read_lane(l);
+            let sc = &scs[l];
+            prop_assert_eq!(got.ego, sc.ego, "lane {} ego at step {}", l, step);
+            prop_assert_eq!(got.n_cars(), sc.n_cars());
+            for k in 0..sc.n_cars() {
+                prop_assert_eq!(
+                    got.car_s()[k].to_bits(),
+                    sc.car_s()[k].to_bits(),
+                    "s of car {} lane {} step {}",
+                    k,
+                    l,
+                    step
+                );
+                prop_assert_eq!(
+                    got.car_v[k].to_bits(),
+                    sc.car_v[k].to_bits(),
+                    "v of car {} lane {} step {}",
+                    k,
+                    l,
+                    step
+                );
+                prop_assert_eq!(
+                    got.car_a[k].to_bits(),
+                    sc.car_a[k].to_bits(),
+                    "a of car {} lane {} step {}",
+                    k,
+                    l,
+                    step
+                );
+            }
+            prop_assert_eq!(outcomes[l], o);
+            let mut want = [0.0f32; OBS_DIM];
+            sc.observe(cfg.observe_cooperation, &mut want);
+            prop_assert_eq!(
+                rows[l].map(f32::to_bits),
+                want.map(f32::to_bits),
+                "obs lane {} step {}",
+                l,
+                step
+            );
+            let n = sc.n_cars();
+            let want_roles =
+                neighbours(sc.ego.lane, sc.ego.s, &sc.car_s()[..n]).map(|r| r.map(|(k, _)| k));
+            prop_assert_eq!(roles[l], want_roles, "roles lane {} step {}", l, step);
+        }
+    }
+    Ok(chunk)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    #[test]
+    fn road_order_chunk_steps_like_the_scalar_engine(
+        scs in [scene(), scene(), scene(), scene()],
+        actions in prop::collection::vec([1u8..=7, 1u8..=7, 1u8..=7, 1u8..=7], 1..12),
+        brake in any::<bool>(),
+    ) {
+        let cfg = ScenarioConfig {
+            observe_cooperation: true,
+            idm_negative_gap: if brake { NegativeGap::Brake } else { NegativeGap::Formula },
+            ..ScenarioConfig::default()
+        };
+        check_chunk_against_scalar(scs, &actions, &cfg)?;
+    }
+}
+
+#[test]
+fn a_car_passing_another_is_sorted_back_into_road_order() {
+    // Car 0 runs into the stopped car 1 from 1 m behind: braking at -2 m/s² it still moves
+    // 3.75 m in the step, past car 1, so the slots stop being in road order after the step.
+    let ego = Ego {
+        lane: Lane::Merge,
+        s: 0.0,
+        v: 5.0,
+        a: 0.0,
+    };
+    let passing = Scenario::with_cars(
+        ego,
+        &[
+            (10.0, 8.0, 0.0, 5.0),
+            (11.0, 0.0, 0.0, 5.0),
+            (60.0, 5.0, 1.0, 5.0),
+        ],
+    );
+    let mut alone = passing;
+    alone.step(4, &ScenarioConfig::default());
+    assert!(
+        alone.car_s()[0] > alone.car_s()[1],
+        "the scene must make car 0 pass car 1: {:?}",
+        alone.car_s()
+    );
+    let quiet = Scenario::with_cars(ego, &[(20.0, 5.0, 1.0, 5.0), (70.0, 5.0, 0.0, 6.0)]);
+    let cfg = ScenarioConfig::default();
+    let chunk =
+        check_chunk_against_scalar([passing, quiet, passing, quiet], &[[4; LANES]; 1], &cfg)
+            .unwrap();
+    // Exactness never rests on the road order (a lane out of it takes the literal search), but
+    // speed does: `step` has put car 1 back behind car 0.
+    assert_eq!(road_order_breaks(chunk.car_s()), 0);
+    assert_eq!(chunk.car_id()[0].to_array()[0], 1.0);
+    assert_eq!(chunk.car_id()[1].to_array()[0], 0.0);
+    check_chunk_against_scalar([passing, quiet, passing, quiet], &[[4; LANES]; 8], &cfg).unwrap();
+}
+
+#[test]
+fn distance_ties_go_to_the_lowest_index_whatever_the_slot_order() {
+    // Cars 1 and 0 (1 behind 0) both wrap to s = 0 in the first step, so road order keeps car 1
+    // in the earlier slot. Both are then the rear_main neighbour at one distance, and spec 6.1
+    // gives the role to the lower index, car 0. The slots are still in road order (car 2 is
+    // ahead), so only the closeness check tells the search to break the tie by index.
+    let ego = Ego {
+        lane: Lane::Merge,
+        s: 0.0,
+        v: 5.0,
+        a: 0.0,
+    };
+    let tie = Scenario::with_cars(
+        ego,
+        &[
+            (147.5, 2.0, 1.0, 5.0),
+            (146.0, 8.0, 0.0, 6.0),
+            (60.0, 5.0, 1.0, 5.0),
+        ],
+    );
+    let mut after = tie;
+    let cfg = ScenarioConfig {
+        observe_cooperation: true,
+        ..ScenarioConfig::default()
+    };
+    after.step(4, &cfg);
+    assert_eq!(
+        (after.car_s()[0], after.car_s()[1]),
+        (0.0, 0.0),
+        "both cars wrap"
+    );
+    let n = after.n_cars();
+    assert_eq!(
+        neighbours(after.ego.lane, after.ego.s, &after.car_s()[..n])[2].map(|r| r.0),
+        Some(0)
+    );
+    let quiet = Scenario::with_cars(ego, &[(20.0, 5.0, 1.0, 5.0), (70.0, 5.0, 0.0, 6.0)]);
+    let chunk =
+        check_chunk_against_scalar([tie, quiet, quiet, quiet], &[[4; LANES]; 1], &cfg).unwrap();
+    assert_eq!(road_order_breaks(chunk.car_s()), 0);
+    check_chunk_against_scalar([tie, quiet, quiet, quiet], &[[4; LANES]; 3], &cfg).unwrap();
+}
