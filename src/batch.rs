@@ -138,7 +138,9 @@ impl Chunk {
             );
         }
         self.t[lane] = sc.t;
-        self.tie_free &= !(1 << lane);
+        let (broken, close) = simd::road_order_check(&self.car_s);
+        let free = !(broken | close) & (1 << lane);
+        self.tie_free = (self.tie_free & !(1 << lane)) | free;
     }
 
     /// Sort the cars of `lane` by (s, id) again (after a pass broke the road order).
