@@ -1,8 +1,9 @@
 //! The batch engine: structure-of-arrays state of many `merge-v0` scenarios, four per `f64x4`
 //! chunk (one scenario per SIMD lane), stepped by the kernels of `simd.rs`. It agrees with the
 //! scalar engine (`scenario.rs`) bit for bit in state, rewards, flags and observations; resets
-//! and burn-in reuse the scalar sampler, and the rare collision narrow phase runs the scalar
-//! separating-axis test on the lanes whose broad phase fired. `step_chunk` allocates nothing.
+//! and burn-in reuse the scalar sampler, and the rare exact collision test runs the scalar
+//! broad phase and separating-axis test on the lanes whose pre-filter fired. `step` allocates
+//! nothing.
 
 use crate::action::action_map;
 use crate::belief::{likelihood_of, Evidence, GUESSED_DESIRED_SPEED};
@@ -246,12 +247,12 @@ impl Chunk {
         for t in self.t.iter_mut() {
             *t += 1;
         }
-        // Collisions: SIMD broad phase, scalar narrow phase on the lanes that need it.
+        // Collisions: SIMD pre-filter, exact scalar test on the lanes that need it.
         let (ex, ey) = simd::ego_x(self.ego_main, self.ego_s);
         let mut hits = [0u32; MAX_CARS];
         let mut any = 0u32;
         for k in 0..n_max {
-            hits[k] = simd::broad_phase_mask(ex, ey, self.car_s[k]);
+            hits[k] = simd::collision_candidates(ex, ey, self.car_s[k]);
             any |= hits[k];
         }
         let s_arr = self.ego_s.to_array();

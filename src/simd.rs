@@ -1,6 +1,6 @@
 //! SIMD twins of the scalar kernels, over `wide::f64x4` with one scenario per lane (structure of
 //! arrays across 4 scenarios): the IDM and C-IDM of spec 5 (twin of `cidm.rs`), the kinematics
-//! of 2.2-2.3 (twin of `scenario.rs`), the collision broad phase of 1.4 and the observation of
+//! of 2.2-2.3 (twin of `scenario.rs`), the collision pre-filter of 1.4 and the observation of
 //! 6.1-6.2 (twin of `observation.rs`).
 //!
 //! Bit-for-bit agreement with the scalar reference holds because both sides evaluate the same
@@ -434,16 +434,18 @@ pub fn ego_x(main: F, s: F) -> (F, F) {
     )
 }
 
-/// Bitmask (bit = lane) of the scenarios where car `s_car` passes the collision broad phase
-/// against the ego at global (ex, ey); the narrow phase runs scalar on those lanes only.
+/// Bitmask (bit = lane) of the scenarios where car `s_car` passes the collision pre-filter
+/// against the ego at global (ex, ey): |dx| and |dy| within `collision::PREFILTER_DX`, which
+/// the broad phase implies (see there). The exact broad phase and the narrow phase then run
+/// scalar in `collision::vehicles_collide` on those lanes only, so collisions are the scalar
+/// engine's. The square root of the broad phase itself was 17 % of the batch step's
+/// kinematics-and-collision pass (`vsqrtpd` on every car of every lane).
 #[inline(always)]
-pub fn broad_phase_mask(ex: F, ey: F, s_car: F) -> u32 {
+pub fn collision_candidates(ex: F, ey: F, s_car: F) -> u32 {
     let dx = (s_car - sp(MAIN_LANE_LENGTH)) - ex;
     let dy = sp(0.0) - ey;
-    (dx * dx + dy * dy)
-        .sqrt()
-        .simd_le(sp(crate::collision::BROAD_PHASE_RADIUS))
-        .to_bitmask()
+    let r = sp(crate::collision::PREFILTER_DX);
+    (dx.abs().simd_le(r) & dy.abs().simd_le(r)).to_bitmask()
 }
 
 /// Twin of `observation::features_raw`: the raw 15 features of 4 scenarios, one row per slot.
