@@ -133,13 +133,7 @@ fn cidm_kernel<const IDM: bool>(
     let inf = sp(f64::INFINITY);
     let zero = sp(0.0);
     let ego_cand_s = ego.main.select(ego.s, inf);
-    let mut ring_s = ego_cand_s;
-    let mut ring_v = ego.main.select(ego.v, zero);
-    for k in 0..n {
-        let lt = s[k].simd_lt(ring_s);
-        ring_s = lt.select(s[k], ring_s);
-        ring_v = lt.select(v[k], ring_v);
-    }
+    let (ring_s, ring_v) = ring_vehicle(ego, s, v);
     let merging = MergingX4::new(ego);
     for i in 0..n {
         let s_i = s[i];
@@ -177,6 +171,20 @@ fn cidm_kernel<const IDM: bool>(
         negative_gap,
         out,
     );
+}
+
+/// The ring rule's vehicle (spec 5.2): the main-lane vehicle with the smallest s, the ego first
+/// in scene order, so it wins ties; its (s, v), s = +inf when there is none.
+#[inline(always)]
+fn ring_vehicle(ego: EgoX4, s: &[F], v: &[F]) -> (F, F) {
+    let mut ring_s = ego.main.select(ego.s, sp(f64::INFINITY));
+    let mut ring_v = ego.main.select(ego.v, sp(0.0));
+    for k in 0..s.len() {
+        let lt = s[k].simd_lt(ring_s);
+        ring_s = lt.select(s[k], ring_s);
+        ring_v = lt.select(v[k], ring_v);
+    }
+    (ring_s, ring_v)
 }
 
 /// The merging vehicle of 4 scenarios as the C-IDM sees it (spec 5.3 steps 1-2).
@@ -273,13 +281,7 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
     let zero = sp(0.0);
     let one = sp(1.0);
     let ego_cand_s = ego.main.select(ego.s, inf);
-    let mut ring_s = ego_cand_s;
-    let mut ring_v = ego.main.select(ego.v, zero);
-    for k in 0..n {
-        let lt = s[k].simd_lt(ring_s);
-        ring_s = lt.select(s[k], ring_s);
-        ring_v = lt.select(v[k], ring_v);
-    }
+    let (ring_s, ring_v) = ring_vehicle(ego, s, v);
     let merging = MergingX4::new(ego);
     // The next car of every slot, with the lane's last present slot wrapping to slot 0.
     let mut last = [zero; MAX_CARS];

@@ -11,30 +11,9 @@ use coopmerge::observation::{neighbours, OBS_DIM};
 use coopmerge::scenario::{Ego, Scenario};
 use coopmerge::simd::{road_order_breaks, LANES};
 use proptest::prelude::*;
+use ties::positions;
 
-/// Positions from a small pool (exact ties are common), nudged by a few ulps (rounded-distance
-/// ties between distinct positions occur too).
-fn positions() -> impl Strategy<Value = Vec<f64>> {
-    let pool = prop::sample::select(vec![
-        0.0,
-        0.1,
-        1.0 / 3.0,
-        2.5,
-        12.0,
-        50.0,
-        96.0,
-        99.9,
-        100.0,
-        100.0 + 1e-13,
-        120.0,
-        147.9,
-    ]);
-    prop::collection::vec((pool, 0u64..4), 0..=MAX_CARS).prop_map(|v| {
-        v.into_iter()
-            .map(|(s, ulps)| (0..ulps).fold(s, |x: f64, _| x.next_up()))
-            .collect()
-    })
-}
+mod ties;
 
 fn ego() -> impl Strategy<Value = Ego> {
     let speed = 0.0..8.0f64;
@@ -59,7 +38,7 @@ fn ego() -> impl Strategy<Value = Ego> {
 }
 
 fn scene() -> impl Strategy<Value = Scenario> {
-    (positions(), ego(), any::<u64>()).prop_map(|(s, ego, seed)| {
+    (positions(MAX_CARS), ego(), any::<u64>()).prop_map(|(s, ego, seed)| {
         let cars: Vec<(f64, f64, f64, f64)> = s
             .iter()
             .enumerate()

@@ -8,30 +8,9 @@ use coopmerge::config::NegativeGap;
 use coopmerge::geometry::Lane;
 use coopmerge::observation::{neighbours, neighbours_sorted};
 use proptest::prelude::*;
+use ties::positions;
 
-/// Positions drawn from a small pool (so exact ties are common), nudged by a few ulps (so
-/// rounded-distance ties between distinct positions occur too).
-fn positions() -> impl Strategy<Value = Vec<f64>> {
-    let pool = prop::sample::select(vec![
-        0.0,
-        0.1,
-        1.0 / 3.0,
-        2.5,
-        12.0,
-        50.0,
-        96.0,
-        99.9,
-        100.0,
-        100.0 + 1e-13,
-        120.0,
-        147.9,
-    ]);
-    prop::collection::vec((pool, 0u64..4), 0..=16).prop_map(|v| {
-        v.into_iter()
-            .map(|(s, ulps)| (0..ulps).fold(s, |x: f64, _| x.next_up()))
-            .collect()
-    })
-}
+mod ties;
 
 fn ego() -> impl Strategy<Value = EgoView> {
     prop_oneof![
@@ -49,7 +28,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(3000))]
 
     #[test]
-    fn sorted_cidm_equals_literal(s in positions(), ego in ego(), seed in any::<u64>(), brake in any::<bool>()) {
+    fn sorted_cidm_equals_literal(s in positions(16), ego in ego(), seed in any::<u64>(), brake in any::<bool>()) {
         let n = s.len();
         let v: Vec<f64> = (0..n).map(|k| ((seed >> (k % 60)) & 7) as f64 * 0.75).collect();
         let c: Vec<f64> = (0..n).map(|k| ((seed >> ((k + 3) % 60)) & 1) as f64).collect();
@@ -67,7 +46,7 @@ proptest! {
     /// Whatever permutation `order` starts from (sorted, a wrap's rotation of the sorted
     /// order, or shuffled), the result is the order by (s, index).
     #[test]
-    fn sort_gives_the_order_by_position_then_index(s in positions(), start in 0usize..3, shift in 0usize..16, seed in any::<u64>()) {
+    fn sort_gives_the_order_by_position_then_index(s in positions(16), start in 0usize..3, shift in 0usize..16, seed in any::<u64>()) {
         let n = s.len();
         let mut want: Vec<u8> = (0..n as u8).collect();
         want.sort_by(|&a, &b| s[a as usize].total_cmp(&s[b as usize]).then(a.cmp(&b)));
@@ -86,7 +65,7 @@ proptest! {
     }
 
     #[test]
-    fn sorted_neighbours_equal_literal(s in positions(), lane in prop::bool::ANY, ego_s in prop::sample::select(vec![0.0f64, 10.0, 38.0, 49.0, 96.0, 100.0, 100.0 + 1e-13, 130.0])) {
+    fn sorted_neighbours_equal_literal(s in positions(16), lane in prop::bool::ANY, ego_s in prop::sample::select(vec![0.0f64, 10.0, 38.0, 49.0, 96.0, 100.0, 100.0 + 1e-13, 130.0])) {
         let lane = if lane { Lane::Main } else { Lane::Merge };
         let ego_s = if lane == Lane::Merge { ego_s.min(49.0) } else { ego_s };
         let mut order: Vec<u8> = (0..s.len() as u8).collect();
