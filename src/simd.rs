@@ -213,8 +213,9 @@ impl MergingX4 {
 /// The yielding rule (spec 5.3 steps 3-5) over every car, on top of their IDM accelerations
 /// in `out`. Two passes, as in the scalar `cidm_accelerations_sorted`: which cars yield in any
 /// lane (one division each, branch-free, so the divisions of consecutive cars overlap), then
-/// the second IDM for those cars only. A branch per car on "does any lane yield" mispredicted
-/// often enough to serialise the divisions.
+/// the second IDM for those cars only. In the env this measured 2 % faster than one loop with
+/// a branch per car on "does any lane yield" (docs/benchmarks.md); on a bench that repeats one
+/// scene, where that branch is always predicted, it is a little slower.
 #[inline(always)]
 fn yield_pass(
     s: &[F],
