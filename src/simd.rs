@@ -250,6 +250,26 @@ fn yield_pass(
     }
 }
 
+/// Lanes where slot `k` holds the lane's last present car (the road order's slot before slot 0).
+#[inline(always)]
+fn last_slot(s: &[F], k: usize) -> F {
+    let present = s[k].simd_lt(sp(f64::INFINITY));
+    match s.get(k + 1) {
+        Some(next) => present & next.simd_eq(sp(f64::INFINITY)),
+        None => present,
+    }
+}
+
+/// Column `x` of the car in the slot after `k` in road order: slot k + 1, or slot 0 in the
+/// lanes of `last` (`last_slot(s, k)`).
+#[inline(always)]
+fn next_slot(x: &[F], last: F, k: usize) -> F {
+    match x.get(k + 1) {
+        Some(&next) => last.select(x[0], next),
+        None => x[0],
+    }
+}
+
 /// Twin of `cidm::cidm_accelerations_sorted` for 4 scenarios whose cars sit in *road order*:
 /// in each lane the present cars fill slots `0..n_l`, and the car in slot k + 1 (slot 0 after
 /// the last present slot) is the next car ahead along the ring. The leader search is then one
@@ -284,21 +304,13 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
     let ego_cand_s = ego.main.select(ego.s, inf);
     let (ring_s, ring_v) = ring_vehicle(ego, s, v);
     let merging = MergingX4::new(ego);
-    // The next car of every slot, with the lane's last present slot wrapping to slot 0.
     let mut last = [zero; MAX_CARS];
     let mut next_s = [inf; MAX_CARS];
     let mut next_v = [zero; MAX_CARS];
     for k in 0..n {
-        let present = s[k].simd_lt(inf);
-        if k + 1 < n {
-            last[k] = present & s[k + 1].simd_eq(inf);
-            next_s[k] = last[k].select(s[0], s[k + 1]);
-            next_v[k] = last[k].select(v[0], v[k + 1]);
-        } else {
-            last[k] = present;
-            next_s[k] = s[0];
-            next_v[k] = v[0];
-        }
+        last[k] = last_slot(s, k);
+        next_s[k] = next_slot(s, last[k], k);
+        next_v[k] = next_slot(v, last[k], k);
     }
     let mut falls = zero;
     let mut ties = zero;
@@ -310,11 +322,7 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
         let front = present & d.simd_lt(zero);
         falls += front & one;
         // The candidate after the next one: its rounded distance may tie with d.
-        let after = if k + 1 < n {
-            last[k].select(next_s[0], next_s[k + 1])
-        } else {
-            next_s[0]
-        };
+        let after = next_slot(&next_s[..n], last[k], k);
         ties |= present & (d.simd_eq(zero) | (after - s_i).simd_eq(d));
         let g = front.select(sp(RING_LENGTH) - s_i + ring_s, d - sp(CAR_LENGTH));
         let v_oth = front.select(ring_v, next_v[k]);
@@ -359,30 +367,17 @@ pub fn road_order_check(s: &[F]) -> (u32, u32) {
     let one = sp(1.0);
     let mut falls = zero;
     let mut close = zero;
-    let mut present = s[0].simd_lt(inf);
     for k in 0..n {
-        let (next, next_present) = if k + 1 < n {
-            (s[k + 1], s[k + 1].simd_lt(inf))
-        } else {
-            (inf, zero)
-        };
-        // The last present slot's next car is slot 0's.
-        let d = next_present.select(next, s[0]) - s[k];
+        let present = s[k].simd_lt(inf);
+        let d = next_slot(s, last_slot(s, k), k) - s[k];
         falls += (present & d.simd_lt(zero)) & one;
         close |= present & d.abs().simd_le(sp(1e-9));
-        present = next_present;
     }
     let several = if n > 1 { s[1].simd_lt(inf) } else { zero };
     (
         (several & falls.simd_ne(one)).to_bitmask(),
         close.to_bitmask(),
     )
-}
-
-/// The first bitmask of `road_order_check`: lanes whose slots are not in road order.
-#[inline]
-pub fn road_order_breaks(s: &[F]) -> u32 {
-    road_order_check(s).0
 }
 
 /// Twin of `scenario::kinematics`.

@@ -9,7 +9,7 @@ use coopmerge::config::{NegativeGap, ScenarioConfig, MAX_CARS};
 use coopmerge::geometry::Lane;
 use coopmerge::observation::{neighbours, OBS_DIM};
 use coopmerge::scenario::{Ego, Scenario};
-use coopmerge::simd::{road_order_breaks, LANES};
+use coopmerge::simd::{road_order_check, LANES};
 use proptest::prelude::*;
 use ties::positions;
 
@@ -144,6 +144,11 @@ proptest! {
     }
 }
 
+/// Two cars far apart: a lane that needs none of the fallbacks, beside the one under test.
+fn quiet(ego: Ego) -> Scenario {
+    Scenario::with_cars(ego, &[(20.0, 5.0, 1.0, 5.0), (70.0, 5.0, 0.0, 6.0)])
+}
+
 #[test]
 fn a_car_passing_another_is_sorted_back_into_road_order() {
     // Car 0 runs into the stopped car 1 from 1 m behind: braking at -2 m/s² it still moves
@@ -169,14 +174,14 @@ fn a_car_passing_another_is_sorted_back_into_road_order() {
         "the scene must make car 0 pass car 1: {:?}",
         alone.car_s()
     );
-    let quiet = Scenario::with_cars(ego, &[(20.0, 5.0, 1.0, 5.0), (70.0, 5.0, 0.0, 6.0)]);
+    let quiet = quiet(ego);
     let cfg = ScenarioConfig::default();
     let chunk =
         check_chunk_against_scalar([passing, quiet, passing, quiet], &[[4; LANES]; 1], &cfg)
             .unwrap();
     // Exactness never rests on the road order (a lane out of it takes the literal search), but
     // speed does: `step` has put car 1 back behind car 0.
-    assert_eq!(road_order_breaks(chunk.car_s()), 0);
+    assert_eq!(road_order_check(chunk.car_s()).0, 0);
     assert_eq!(chunk.car_id()[0].to_array()[0], 1.0);
     assert_eq!(chunk.car_id()[1].to_array()[0], 0.0);
     check_chunk_against_scalar([passing, quiet, passing, quiet], &[[4; LANES]; 8], &cfg).unwrap();
@@ -218,9 +223,9 @@ fn distance_ties_go_to_the_lowest_index_whatever_the_slot_order() {
         neighbours(after.ego.lane, after.ego.s, &after.car_s()[..n])[2].map(|r| r.0),
         Some(0)
     );
-    let quiet = Scenario::with_cars(ego, &[(20.0, 5.0, 1.0, 5.0), (70.0, 5.0, 0.0, 6.0)]);
+    let quiet = quiet(ego);
     let chunk =
         check_chunk_against_scalar([tie, quiet, quiet, quiet], &[[4; LANES]; 1], &cfg).unwrap();
-    assert_eq!(road_order_breaks(chunk.car_s()), 0);
+    assert_eq!(road_order_check(chunk.car_s()).0, 0);
     check_chunk_against_scalar([tie, quiet, quiet, quiet], &[[4; LANES]; 3], &cfg).unwrap();
 }
