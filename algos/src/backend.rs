@@ -562,17 +562,19 @@ impl RecurrentPair {
         }
     }
 
-    /// BPTT of the loss whose derivative with respect to the online Q-values of the last
-    /// `forward_train` is `d_q` [t x b x outputs]. With `threads` > 1 the native backend runs
-    /// the two halves of the batch side by side (same result).
-    pub fn backward(&mut self, d_q: &[f32], threads: usize) {
+    /// BPTT of the loss whose derivative with respect to the online Q-values of the first
+    /// `steps` steps of the last `forward_train` is `d_q` (exactly [steps x b x outputs]); the loss does
+    /// not depend on later steps (a Double-Q target reads them without gradient). With
+    /// `threads` > 1 the native backend runs the two halves of the batch side by side (same
+    /// result).
+    pub fn backward(&mut self, d_q: &[f32], steps: usize, threads: usize) {
         match self {
             RecurrentPair::Native(p) => {
                 p.online
-                    .backward(d_q, &mut p.ws_train, &mut p.grad, threads)
+                    .backward(d_q, steps, &mut p.ws_train, &mut p.grad, threads)
             }
             #[cfg(feature = "tch")]
-            RecurrentPair::Tch(p) => p.p.backward(d_q),
+            RecurrentPair::Tch(p) => p.p.backward_prefix(d_q, d_q.len()),
         }
     }
 
@@ -744,7 +746,7 @@ mod tests {
         let z = vec![0.0; 3 * 4];
         pair.forward_train(&x, 2, 3, (&z, &z), (&z, &z), 1);
         let d_q: Vec<f32> = (0..2 * 3 * 2).map(|k| (k as f32 * 0.11).cos()).collect();
-        pair.backward(&d_q, 1);
+        pair.backward(&d_q, 2, 1);
         let grad = pair.grad();
         pair.step(None);
         let nl = net.lstm.len();

@@ -282,8 +282,10 @@ impl Drqn {
         let (q_on, q_tg) =
             self.nets
                 .forward_train(obs, t + 1, b, (oh, oc), (th, tc), self.cfg.threads);
+        // The loss reads step t's Q-values only as the target, so its gradient covers steps
+        // 0..t and BPTT starts at step t - 1.
         self.d_q.clear();
-        self.d_q.resize((t + 1) * b * na, 0.0);
+        self.d_q.resize(t * b * na, 0.0);
         let norm = 1.0 / (b * t) as f32;
         let (mut loss, mut q_sum, mut n_real) = (0.0f32, 0.0f32, 0.0f32);
         for s in 0..t {
@@ -310,7 +312,7 @@ impl Drqn {
                 n_real += 1.0;
             }
         }
-        self.nets.backward(&self.d_q, self.cfg.threads);
+        self.nets.backward(&self.d_q, t, self.cfg.threads);
         self.nets.step(None);
         self.last_q = Some(q_sum / n_real.max(1.0));
         loss

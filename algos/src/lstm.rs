@@ -43,40 +43,63 @@ pub struct RecurrentQNet {
     pub head: QNet,
 }
 
-/// e^x on 8 lanes for the gates: x clamped to [-87, 87], x = n·ln 2 + r, e^r by a degree-6
-/// Taylor polynomial (|r| <= ln 2 / 2: relative error below 2e-7), 2^n built in the exponent
-/// bits. Plain multiplies and adds (no fused ones), so the bits are the same on every x86 CPU.
+/// e^x on N vectors of 8 lanes for the gates: x clamped to [-87, 87], x = n·ln 2 + r, e^r by a
+/// degree-6 Taylor polynomial (|r| <= ln 2 / 2: relative error below 2e-7), 2^n built in the
+/// exponent bits. Plain multiplies and adds (no fused ones), so the bits are the same on every
+/// x86 CPU.
 ///
 /// n = round(x·log₂e) comes from adding 1.5·2²³, which leaves n in the low mantissa bits of the
 /// sum (round half to even, exact for |n| < 2²²), so neither a rounding instruction nor a
 /// float-to-int conversion is needed: `wide`'s `round` and `round_int` are a dozen instructions
 /// each with their NaN and range handling, and were a third of this function.
+///
+/// The N vectors go through each stage together, so their independent dependency chains are
+/// interleaved in the instruction stream: one e^x is a chain about 15 operations deep, and a
+/// core that splits 256-bit operations in two (Zen 1) sees too little of the next chain to
+/// overlap them when they come one after the other. The bits of each value are those of N = 1.
+#[inline(always)]
+fn exp_lanes<const N: usize>(x: [f32x8; N]) -> [f32x8; N] {
+    const MAGIC: f32 = 12_582_912.0;
+    let k = f32x8::splat;
+    let x = x.map(|v| v.fast_max(k(-87.0)).fast_min(k(87.0)));
+    let t = x.map(|v| v * k(std::f32::consts::LOG2_E) + k(MAGIC));
+    let r: [f32x8; N] = std::array::from_fn(|q| {
+        let n = t[q] - k(MAGIC);
+        x[q] - n * k(0.693_359_4) - n * k(-2.121_944_4e-4)
+    });
+    // The polynomial by Estrin's scheme: its dependency chain is four operations deep instead of
+    // Horner's twelve.
+    let r2 = r.map(|v| v * v);
+    let p: [f32x8; N] = std::array::from_fn(|q| {
+        let (r, r2) = (r[q], r2[q]);
+        let lo = (k(1.0) + r) + r2 * (k(0.5) + r * k(1.0 / 6.0));
+        let hi = (k(1.0 / 24.0) + r * k(1.0 / 120.0)) + r2 * k(1.0 / 720.0);
+        lo + (r2 * r2) * hi
+    });
+    // The bits of t are those of 1.5·2²³ plus n; shifted by 23 only n survives (mod 2³²).
+    std::array::from_fn(|q| {
+        let bits = (wide::bytemuck::cast::<f32x8, wide::i32x8>(t[q]) << 23)
+            + wide::i32x8::splat(127 << 23);
+        p[q] * wide::bytemuck::cast::<wide::i32x8, f32x8>(bits)
+    })
+}
+
+/// e^x on 8 lanes.
 #[inline]
 fn exp8(x: f32x8) -> f32x8 {
-    const MAGIC: f32 = 12_582_912.0;
-    let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::splat(87.0));
-    let t = x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(MAGIC);
-    let n = t - f32x8::splat(MAGIC);
-    let r = x - n * f32x8::splat(0.693_359_4) - n * f32x8::splat(-2.121_944_4e-4);
-    // The polynomial by Estrin's scheme: its dependency chain is four operations deep instead of
-    // Horner's twelve, which matters on CPUs that split 256-bit operations in two halves and
-    // so see little of the next independent chain.
-    let k = f32x8::splat;
-    let r2 = r * r;
-    let r4 = r2 * r2;
-    let lo = (k(1.0) + r) + r2 * (k(0.5) + r * k(1.0 / 6.0));
-    let hi = (k(1.0 / 24.0) + r * k(1.0 / 120.0)) + r2 * k(1.0 / 720.0);
-    let p = lo + r4 * hi;
-    // The bits of t are those of 1.5·2²³ plus n; shifted by 23 only n survives (mod 2³²).
-    let bits =
-        (wide::bytemuck::cast::<f32x8, wide::i32x8>(t) << 23) + wide::i32x8::splat(127 << 23);
-    p * wide::bytemuck::cast::<wide::i32x8, f32x8>(bits)
+    exp_lanes([x])[0]
+}
+
+/// The logistic function of x given e^-x.
+#[inline(always)]
+fn logistic_of_exp(e: f32x8) -> f32x8 {
+    f32x8::ONE / (f32x8::ONE + e)
 }
 
 /// The logistic function on 8 lanes.
 #[inline]
 fn sigmoid8(x: f32x8) -> f32x8 {
-    f32x8::ONE / (f32x8::ONE + exp8(-x))
+    logistic_of_exp(exp8(-x))
 }
 
 /// tanh on 8 lanes, as 2·σ(2x) − 1 (absolute error below 3e-7).
@@ -139,27 +162,38 @@ fn cell_by_gate(r: CellRow<'_>, bias: &[f32]) {
     }
 }
 
-/// `cell_by_gate` for widths that are a multiple of 8, in one pass of 8 lanes: the same
-/// operations in the same order on every value, so the same bits, with a quarter of the passes
-/// over the row (this loop was a quarter of a DRQN update).
+/// `cell_by_gate` for widths that are a multiple of 8, in two passes of 8 lanes: the same
+/// operations in the same order on every value, so the same bits. The first pass takes the
+/// four gates of 8 units through one interleaved `exp_lanes` and builds the cell; the second
+/// takes tanh of the cell. The gate-by-gate passes were a quarter of a DRQN update; this is
+/// 1.4x faster than one pass with the five activations one after the other (14.0 against
+/// 19.4 µs for a step of 32 rows; docs/benchmarks.md, "DRQN (recurrent) update").
 fn cell_fused(r: CellRow<'_>, bias: &[f32]) {
     let hd = r.c.len();
     let load = |v: &[f32], o: usize| f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8"));
     let store = |v: &mut [f32], o: usize, x: f32x8| v[o..o + 8].copy_from_slice(&x.to_array());
+    let (one, two) = (f32x8::ONE, f32x8::splat(2.0));
     for j in (0..hd).step_by(8) {
-        let i = sigmoid8(load(r.z, j) + load(bias, j));
-        let f = sigmoid8(load(r.z, hd + j) + load(bias, hd + j));
-        let g = tanh8(load(r.z, 2 * hd + j) + load(bias, 2 * hd + j));
-        let o = sigmoid8(load(r.z, 3 * hd + j) + load(bias, 3 * hd + j));
+        let [zi, zf, zg, zo] =
+            std::array::from_fn(|q| load(r.z, q * hd + j) + load(bias, q * hd + j));
+        // i, f, o = σ(z) = 1 / (1 + e^-z) and g = tanh(z) = 2σ(2z) - 1, as `sigmoid8`, `tanh8`.
+        let [ei, ef, eg, eo] = exp_lanes([-zi, -zf, -(zg + zg), -zo]);
+        let (i, f, o) = (
+            logistic_of_exp(ei),
+            logistic_of_exp(ef),
+            logistic_of_exp(eo),
+        );
+        let g = two * logistic_of_exp(eg) - one;
         store(r.z, j, i);
         store(r.z, hd + j, f);
         store(r.z, 2 * hd + j, g);
         store(r.z, 3 * hd + j, o);
-        let c = f * load(r.c_prev, j) + i * g;
-        let tc = tanh8(c);
-        store(r.c, j, c);
+        store(r.c, j, f * load(r.c_prev, j) + i * g);
+    }
+    for j in (0..hd).step_by(8) {
+        let tc = tanh8(load(r.c, j));
         store(r.tanh_c, j, tc);
-        store(r.h, j, o * tc);
+        store(r.h, j, load(r.z, 3 * hd + j) * tc);
     }
 }
 
@@ -167,8 +201,40 @@ fn matmul(out: MatMut<'_, f32>, accum: Accum, a: MatRef<'_, f32>, b: MatRef<'_, 
     faer::linalg::matmul::matmul(out, accum, a, b, 1.0f32, Par::Seq);
 }
 
+/// One unit of one step of BPTT, on a value or on 8 lanes: the gate activations, tanh(c), the
+/// previous cell, and the gradients arriving at h and at c.
+struct CellGrad<F> {
+    i: F,
+    f: F,
+    g: F,
+    o: F,
+    tanh_c: F,
+    c_prev: F,
+    dh: F,
+    dc: F,
+}
+
+impl<F> CellGrad<F>
+where
+    F: Copy + std::ops::Add<Output = F> + std::ops::Sub<Output = F> + std::ops::Mul<Output = F>,
+{
+    /// The gradients of the gate pre-activations (i, f, g, o) and of the previous cell.
+    #[inline(always)]
+    fn backward(&self, one: F) -> ([F; 4], F) {
+        let (i, f, g, o, th) = (self.i, self.f, self.g, self.o, self.tanh_c);
+        let dc = self.dh * o * (one - th * th) + self.dc;
+        let dz = [
+            dc * g * i * (one - i),
+            dc * self.c_prev * f * (one - f),
+            dc * i * (one - g * g),
+            self.dh * th * o * (one - o),
+        ];
+        (dz, dc * f)
+    }
+}
+
 /// What BPTT reads, all steps: gate activations, tanh(cell), previous cells and the gradient
-/// arriving from the head ([t x b x 4H] or [t x b x H]), and W_h.
+/// arriving from the head ([t x b x 4H] or [t x b x H]), and W_hᵀ [4H x H].
 #[derive(Clone, Copy)]
 struct BpttInputs<'a> {
     h: usize,
@@ -177,7 +243,7 @@ struct BpttInputs<'a> {
     tanh_c: &'a [f32],
     c_prev: &'a [f32],
     dh_out: &'a [f32],
-    wh: &'a [f32],
+    wh_t: &'a [f32],
 }
 
 impl BpttInputs<'_> {
@@ -196,25 +262,56 @@ impl BpttInputs<'_> {
                 let row = s * b + r0 + r;
                 let zr = &self.z[row * g4..(row + 1) * g4];
                 let dzr = &mut dzs[r * g4..(r + 1) * g4];
-                for j in 0..h {
-                    let (k, kg) = (r * h + j, row * h + j);
-                    let (ig, fg, gg, og) = (zr[j], zr[h + j], zr[2 * h + j], zr[3 * h + j]);
-                    let dh_k = self.dh_out[kg] + dh[k];
-                    let th = self.tanh_c[kg];
-                    let dc_k = dh_k * og * (1.0 - th * th) + dc[k];
-                    dzr[j] = dc_k * gg * ig * (1.0 - ig);
-                    dzr[h + j] = dc_k * self.c_prev[kg] * fg * (1.0 - fg);
-                    dzr[2 * h + j] = dc_k * ig * (1.0 - gg * gg);
-                    dzr[3 * h + j] = dh_k * th * og * (1.0 - og);
-                    dc[k] = dc_k * fg;
+                let (rh, gh) = (r * h, row * h);
+                // Units 8 at a time, then one at a time: the same expression either way.
+                let lanes = h - h % 8;
+                for j in (0..lanes).step_by(8) {
+                    let ld = |v: &[f32], o: usize| {
+                        f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8"))
+                    };
+                    let cell = CellGrad {
+                        i: ld(zr, j),
+                        f: ld(zr, h + j),
+                        g: ld(zr, 2 * h + j),
+                        o: ld(zr, 3 * h + j),
+                        tanh_c: ld(self.tanh_c, gh + j),
+                        c_prev: ld(self.c_prev, gh + j),
+                        dh: ld(self.dh_out, gh + j) + ld(dh, rh + j),
+                        dc: ld(dc, rh + j),
+                    };
+                    let (dzi, dc_next) = cell.backward(f32x8::ONE);
+                    for (q, v) in dzi.iter().enumerate() {
+                        dzr[q * h + j..q * h + j + 8].copy_from_slice(&v.to_array());
+                    }
+                    dc[rh + j..rh + j + 8].copy_from_slice(&dc_next.to_array());
+                }
+                for j in lanes..h {
+                    let cell = CellGrad {
+                        i: zr[j],
+                        f: zr[h + j],
+                        g: zr[2 * h + j],
+                        o: zr[3 * h + j],
+                        tanh_c: self.tanh_c[gh + j],
+                        c_prev: self.c_prev[gh + j],
+                        dh: self.dh_out[gh + j] + dh[rh + j],
+                        dc: dc[rh + j],
+                    };
+                    let (dzi, dc_next) = cell.backward(1.0);
+                    for (q, v) in dzi.iter().enumerate() {
+                        dzr[q * h + j] = *v;
+                    }
+                    dc[rh + j] = dc_next;
                 }
             }
-            matmul(
-                MatMut::from_row_major_slice_mut(dh, n, h),
-                Accum::Replace,
-                MatRef::from_row_major_slice(dzs, n, g4),
-                MatRef::from_row_major_slice(self.wh, h, g4).transpose(),
-            );
+            // dh_{-1} would only feed the initial state, which gets no gradient.
+            if s > 0 {
+                matmul(
+                    MatMut::from_row_major_slice_mut(dh, n, h),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(dzs, n, g4),
+                    MatRef::from_row_major_slice(self.wh_t, g4, h),
+                );
+            }
         }
     }
 }
@@ -404,16 +501,30 @@ impl RecurrentQNet {
         }
     }
 
-    /// Gradient of a loss whose derivative with respect to the Q-values of the last `forward`
-    /// is `d_q` [t x b x outputs], through time to the initial state (which gets no gradient).
-    /// `grad` has the layout of `lstm` followed by the head's parameters.
+    /// Gradient of a loss whose derivative with respect to the Q-values of the first `steps`
+    /// steps of the last `forward` is `d_q` [steps x b x outputs] (the loss does not depend on
+    /// later steps: a Double-Q target reads the last step's Q-values but takes no gradient
+    /// through them), through time to the initial state (which gets no gradient). `grad` has
+    /// the layout of `lstm` followed by the head's parameters.
     ///
     /// The batch's sequences are independent through time, so BPTT runs on two halves of the
     /// batch, and each weight gradient on two halves of its columns; with `threads` > 1 the
     /// halves run side by side. The split is the same for any `threads`, so the gradient's
     /// bits do not depend on it.
-    pub fn backward(&self, d_q: &[f32], ws: &mut Workspace, grad: &mut [f32], threads: usize) {
-        let (t, b) = (ws.t, ws.b);
+    pub fn backward(
+        &self,
+        d_q: &[f32],
+        steps: usize,
+        ws: &mut Workspace,
+        grad: &mut [f32],
+        threads: usize,
+    ) {
+        assert!(
+            steps <= ws.t,
+            "{steps} steps of gradient after a {}-step forward",
+            ws.t
+        );
+        let (t, b) = (steps, ws.b);
         let (ni, h) = (self.shape.inputs, self.shape.hidden);
         let g4 = 4 * h;
         let (_, wh, _) = self.split();
@@ -428,6 +539,13 @@ impl RecurrentQNet {
         );
         ws.dh_next[..b * h].fill(0.0);
         ws.dc_next[..b * h].fill(0.0);
+        // W_hᵀ stored row-major: faer's product with it is 1.2x faster than with a transposed
+        // view of W_h at these sizes, with the same bits.
+        for (k, col) in ws.wh_t.chunks_exact_mut(h).enumerate() {
+            for (j, v) in col.iter_mut().enumerate() {
+                *v = wh[j * g4 + k];
+            }
+        }
         let half = b / 2;
         let steps = BpttInputs {
             h,
@@ -436,7 +554,7 @@ impl RecurrentQNet {
             tanh_c: &ws.tanh_c[..t * b * h],
             c_prev: &ws.c[..t * b * h],
             dh_out: &ws.dh_out[..t * b * h],
-            wh,
+            wh_t: &ws.wh_t,
         };
         let (dz_lo, dz_hi) = StepRows::split(&mut ws.dz[..t * b * g4], t, b * g4, half * g4);
         let (dh_lo, dh_hi) = ws.dh_next[..b * h].split_at_mut(half * h);
@@ -451,28 +569,28 @@ impl RecurrentQNet {
         let dz = MatRef::from_row_major_slice(&ws.dz[..t * b * g4], t * b, g4);
         let x = MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni).transpose();
         let hp = MatRef::from_row_major_slice(&ws.h[..t * b * h], t * b, h).transpose();
-        // dW_x = Xᵀ·dZ, dW_h = H_prevᵀ·dZ over all steps at once, each in two column halves;
-        // db = Σ dZ.
+        // dW_x = Xᵀ·dZ, dW_h = H_prevᵀ·dZ over all steps at once and db = Σ dZ, each in two
+        // column halves.
         let (dz_l, dz_r) = dz.split_at_col(g4 / 2);
         let (wx_l, wx_r) = MatMut::from_row_major_slice_mut(gwx, ni, g4).split_at_col_mut(g4 / 2);
         let (wh_l, wh_r) = MatMut::from_row_major_slice_mut(gwh, h, g4).split_at_col_mut(g4 / 2);
-        let columns = |gwx, gwh, dz| {
-            move || {
-                matmul(gwx, Accum::Replace, x, dz);
-                matmul(gwh, Accum::Replace, hp, dz);
+        let (gb_l, gb_r) = gb.split_at_mut(g4 / 2);
+        let dz_rows = &ws.dz[..t * b * g4];
+        let columns = move |gwx, gwh, dz, gb: &mut [f32], c0: usize| {
+            matmul(gwx, Accum::Replace, x, dz);
+            matmul(gwh, Accum::Replace, hp, dz);
+            gb.fill(0.0);
+            for row in dz_rows.chunks_exact(g4) {
+                for (g, &d) in gb.iter_mut().zip(&row[c0..]) {
+                    *g += d;
+                }
             }
         };
         side_by_side(
             threads,
-            columns(wx_l, wh_l, dz_l),
-            columns(wx_r, wh_r, dz_r),
+            move || columns(wx_l, wh_l, dz_l, gb_l, 0),
+            move || columns(wx_r, wh_r, dz_r, gb_r, g4 / 2),
         );
-        gb.fill(0.0);
-        for row in ws.dz[..t * b * g4].chunks_exact(g4) {
-            for (g, &d) in gb.iter_mut().zip(row) {
-                *g += d;
-            }
-        }
     }
 
     /// The network as safetensors: `lstm.weight_ih` [4H, in], `lstm.weight_hh` [4H, H],
@@ -592,6 +710,8 @@ pub struct Workspace {
     dh_out: Vec<f32>,
     dh_next: Vec<f32>,
     dc_next: Vec<f32>,
+    /// W_hᵀ [4H x H] for BPTT
+    wh_t: Vec<f32>,
     head: HeadWorkspace,
 }
 
@@ -614,6 +734,7 @@ impl Workspace {
         self.dh_out = vec![0.0; t * b * h];
         self.dh_next = vec![0.0; b * h];
         self.dc_next = vec![0.0; b * h];
+        self.wh_t = vec![0.0; 4 * h * h];
     }
 
     /// Q-values of the last forward, [t x b x outputs].
@@ -635,10 +756,14 @@ mod tests {
     use rand::SeedableRng;
 
     fn small() -> (RecurrentQNet, Xoshiro256PlusPlus) {
+        small_with(5)
+    }
+
+    fn small_with(hidden: usize) -> (RecurrentQNet, Xoshiro256PlusPlus) {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
         let shape = RecurrentShape {
             inputs: 3,
-            hidden: 5,
+            hidden,
             dense: vec![4],
             outputs: 2,
         };
@@ -660,7 +785,15 @@ mod tests {
 
     #[test]
     fn bptt_gradients_match_finite_differences() {
-        let (net, mut rng) = small();
+        // 5 units: one at a time; 9: a block of 8 lanes and one more (the gate-by-gate cell);
+        // 16: blocks only (the fused cell).
+        for hidden in [5, 9, 16] {
+            bptt_matches_finite_differences(hidden);
+        }
+    }
+
+    fn bptt_matches_finite_differences(hidden: usize) {
+        let (net, mut rng) = small_with(hidden);
         let (t, b) = (6, 3);
         let x: Vec<f32> = (0..t * b * 3)
             .map(|_| rng.random_range(-1.0..1.0))
@@ -669,7 +802,7 @@ mod tests {
             .map(|_| rng.random_range(-1.0..1.0))
             .collect();
         let mut ws = Workspace::default();
-        let s0 = vec![0.1; b * 5];
+        let s0 = vec![0.1; b * hidden];
         net.forward(&x, t, b, &s0, &s0, &mut ws);
         let d_q: Vec<f32> = ws
             .q()
@@ -678,10 +811,11 @@ mod tests {
             .map(|(q, y)| huber(q - y).1)
             .collect();
         let mut grad = vec![0.0; net.n_params()];
-        net.backward(&d_q, &mut ws, &mut grad, 1);
+        net.backward(&d_q, t, &mut ws, &mut grad, 1);
         let h = 1e-3f32;
         let n_lstm = net.lstm.len();
-        let mut checked = 0;
+        let base = loss(&net, &x, t, b, &target);
+        let (mut checked, mut kinks) = (0, 0);
         for k in 0..net.n_params() {
             let mut p = net.clone();
             let bump = |p: &mut RecurrentQNet, d: f32| {
@@ -696,14 +830,27 @@ mod tests {
             bump(&mut p, -2.0 * h);
             let down = loss(&p, &x, t, b, &target);
             let fd = (up - down) / (2.0 * h);
+            // A ReLU of the head or the Huber loss switching within ±h of the point makes the
+            // loss kinked there: the one-sided slopes disagree and no difference quotient is
+            // the derivative. Such parameters are counted, not checked.
+            let (right, left) = ((up - base) / h, (base - down) / h);
+            if (right - left).abs() > 0.1 * (1.0 + fd.abs()) {
+                kinks += 1;
+                continue;
+            }
             assert!(
                 (fd - grad[k]).abs() <= 2e-2 * (1.0 + fd.abs()),
-                "param {k}: finite difference {fd} vs backprop {}",
+                "hidden {hidden}, param {k}: finite difference {fd} vs backprop {}",
                 grad[k]
             );
             checked += 1;
         }
-        assert_eq!(checked, net.n_params());
+        assert_eq!(checked + kinks, net.n_params());
+        assert!(
+            kinks * 50 <= net.n_params(),
+            "hidden {hidden}: {kinks} of {} parameters at a kink",
+            net.n_params()
+        );
     }
 
     #[test]
@@ -723,12 +870,78 @@ mod tests {
                 let mut ws = Workspace::default();
                 net.forward(&x, t, b, &s0, &s0, &mut ws);
                 let mut g = vec![0.0; net.n_params()];
-                net.backward(&d_q, &mut ws, &mut g, threads);
+                net.backward(&d_q, t, &mut ws, &mut g, threads);
                 g.iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
             };
             let one = grad(1);
             assert!(one.iter().any(|&v| v != 0), "a gradient to compare");
             assert_eq!(one, grad(2), "t = {t}, b = {b}");
+        }
+    }
+
+    #[test]
+    fn bptt_lanes_give_the_bits_of_one_unit_at_a_time() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+        let mut v = |a: f32| -> [f32; 8] { std::array::from_fn(|_| rng.random_range(-a..a)) };
+        let (i, f, g, o, th) = (v(1.0), v(1.0), v(1.0), v(1.0), v(1.0));
+        let (c_prev, dh, dc) = (v(3.0), v(2.0), v(2.0));
+        let lanes = CellGrad {
+            i: f32x8::from(i),
+            f: f32x8::from(f),
+            g: f32x8::from(g),
+            o: f32x8::from(o),
+            tanh_c: f32x8::from(th),
+            c_prev: f32x8::from(c_prev),
+            dh: f32x8::from(dh),
+            dc: f32x8::from(dc),
+        };
+        let (dz, dc_next) = lanes.backward(f32x8::ONE);
+        for k in 0..8 {
+            let one = CellGrad {
+                i: i[k],
+                f: f[k],
+                g: g[k],
+                o: o[k],
+                tanh_c: th[k],
+                c_prev: c_prev[k],
+                dh: dh[k],
+                dc: dc[k],
+            };
+            let (dz1, dc1) = one.backward(1.0);
+            for q in 0..4 {
+                assert_eq!(dz[q].to_array()[k].to_bits(), dz1[q].to_bits());
+            }
+            assert_eq!(dc_next.to_array()[k].to_bits(), dc1.to_bits());
+        }
+    }
+
+    #[test]
+    fn a_gradient_over_the_first_steps_is_the_full_one_with_no_derivative_after_them() {
+        let (net, mut rng) = small();
+        let (t, b, steps) = (7, 4, 5);
+        let x: Vec<f32> = (0..t * b * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut d_q: Vec<f32> = (0..t * b * 2)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        d_q[steps * b * 2..].fill(0.0);
+        let s0 = vec![0.1; b * 5];
+        let grad = |steps: usize| {
+            let mut ws = Workspace::default();
+            net.forward(&x, t, b, &s0, &s0, &mut ws);
+            let mut g = vec![0.0; net.n_params()];
+            net.backward(&d_q[..steps * b * 2], steps, &mut ws, &mut g, 1);
+            g
+        };
+        let (short, full) = (grad(steps), grad(t));
+        assert!(short.iter().any(|&v| v != 0.0), "a gradient to compare");
+        for (k, (a, f)) in short.iter().zip(&full).enumerate() {
+            // The same sums, but blocked differently by the products over fewer rows.
+            assert!(
+                (a - f).abs() <= 1e-6 * (1.0 + f.abs()),
+                "param {k}: {a} vs {f}"
+            );
         }
     }
 

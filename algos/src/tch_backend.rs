@@ -210,8 +210,16 @@ impl FlatPair {
 
     /// The gradient of the loss whose derivative with respect to the kept Q-values is `d_q`.
     pub(crate) fn backward(&mut self, d_q: &[f32]) {
+        let n = self.train_q.as_ref().map_or(0, |q| q.numel());
+        self.backward_prefix(d_q, n);
+    }
+
+    /// `backward` of a loss that depends only on the first `n` kept Q-values (row-major), whose
+    /// derivative is `d_q[..n]`.
+    pub(crate) fn backward_prefix(&mut self, d_q: &[f32], n: usize) {
         let q = self.train_q.take().expect("forward_train before backward");
-        let d = to_device(&d_q[..q.numel()], &q.size(), self.device);
+        let q = q.reshape([-1]).narrow(0, 0, n as i64);
+        let d = to_device(&d_q[..n], &q.size(), self.device);
         // Σ d_q·Q has the gradient Σ d_q·∂Q/∂θ: the backward pass of the given derivative.
         let surrogate = (q * d).sum(Kind::Float);
         let mut g = Tensor::run_backward(&[surrogate], &[&self.online], false, false);

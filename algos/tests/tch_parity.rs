@@ -171,7 +171,7 @@ fn one_adam_step_moves_the_lstm_the_same_way() {
             .enumerate()
             .map(|(k, (q, y))| mask[k / 7] * (q - y).clamp(-1.0, 1.0) * norm)
             .collect();
-        p.backward(&d_q, 1);
+        p.backward(&d_q, steps, 1);
         let g = p.grad();
         p.step(None);
         g
