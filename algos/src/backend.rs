@@ -563,10 +563,10 @@ impl RecurrentPair {
     }
 
     /// BPTT of the loss whose derivative with respect to the online Q-values of the first
-    /// `steps` steps of the last `forward_train` is `d_q` (exactly [steps x b x outputs]); the loss does
-    /// not depend on later steps (a Double-Q target reads them without gradient). With
-    /// `threads` > 1 the native backend runs the two halves of the batch side by side (same
-    /// result).
+    /// `steps` steps of the last `forward_train` is `d_q` (exactly [steps x b x outputs]); the
+    /// loss does not depend on later steps (a Double-Q target reads them without gradient).
+    /// With `threads` > 1 the native backend runs the two halves of the batch side by side
+    /// (same result).
     pub fn backward(&mut self, d_q: &[f32], steps: usize, threads: usize) {
         match self {
             RecurrentPair::Native(p) => {
