@@ -108,6 +108,18 @@ fn tanh8(x: f32x8) -> f32x8 {
     f32x8::splat(2.0) * sigmoid8(x + x) - f32x8::ONE
 }
 
+/// The 8 values of `v` from `o`.
+#[inline(always)]
+fn load8(v: &[f32], o: usize) -> f32x8 {
+    f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8 lanes"))
+}
+
+/// Write `x` to the 8 values of `v` from `o`.
+#[inline(always)]
+fn store8(v: &mut [f32], o: usize, x: f32x8) {
+    v[o..o + 8].copy_from_slice(&x.to_array());
+}
+
 /// `f` over `v` in blocks of 8 lanes; a short tail is padded, so every value goes through the
 /// same lane arithmetic wherever it sits (results do not depend on the widths).
 #[inline]
@@ -170,12 +182,10 @@ fn cell_by_gate(r: CellRow<'_>, bias: &[f32]) {
 /// 19.4 µs for a step of 32 rows; docs/benchmarks.md, "DRQN (recurrent) update").
 fn cell_fused(r: CellRow<'_>, bias: &[f32]) {
     let hd = r.c.len();
-    let load = |v: &[f32], o: usize| f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8"));
-    let store = |v: &mut [f32], o: usize, x: f32x8| v[o..o + 8].copy_from_slice(&x.to_array());
     let (one, two) = (f32x8::ONE, f32x8::splat(2.0));
     for j in (0..hd).step_by(8) {
         let [zi, zf, zg, zo] =
-            std::array::from_fn(|q| load(r.z, q * hd + j) + load(bias, q * hd + j));
+            std::array::from_fn(|q| load8(r.z, q * hd + j) + load8(bias, q * hd + j));
         // i, f, o = σ(z) = 1 / (1 + e^-z) and g = tanh(z) = 2σ(2z) - 1, as `sigmoid8`, `tanh8`.
         let [ei, ef, eg, eo] = exp_lanes([-zi, -zf, -(zg + zg), -zo]);
         let (i, f, o) = (
@@ -184,16 +194,16 @@ fn cell_fused(r: CellRow<'_>, bias: &[f32]) {
             logistic_of_exp(eo),
         );
         let g = two * logistic_of_exp(eg) - one;
-        store(r.z, j, i);
-        store(r.z, hd + j, f);
-        store(r.z, 2 * hd + j, g);
-        store(r.z, 3 * hd + j, o);
-        store(r.c, j, f * load(r.c_prev, j) + i * g);
+        store8(r.z, j, i);
+        store8(r.z, hd + j, f);
+        store8(r.z, 2 * hd + j, g);
+        store8(r.z, 3 * hd + j, o);
+        store8(r.c, j, f * load8(r.c_prev, j) + i * g);
     }
     for j in (0..hd).step_by(8) {
-        let tc = tanh8(load(r.c, j));
-        store(r.tanh_c, j, tc);
-        store(r.h, j, load(r.z, 3 * hd + j) * tc);
+        let tc = tanh8(load8(r.c, j));
+        store8(r.tanh_c, j, tc);
+        store8(r.h, j, load8(r.z, 3 * hd + j) * tc);
     }
 }
 
@@ -266,24 +276,21 @@ impl BpttInputs<'_> {
                 // Units 8 at a time, then one at a time: the same expression either way.
                 let lanes = h - h % 8;
                 for j in (0..lanes).step_by(8) {
-                    let ld = |v: &[f32], o: usize| {
-                        f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8"))
-                    };
                     let cell = CellGrad {
-                        i: ld(zr, j),
-                        f: ld(zr, h + j),
-                        g: ld(zr, 2 * h + j),
-                        o: ld(zr, 3 * h + j),
-                        tanh_c: ld(self.tanh_c, gh + j),
-                        c_prev: ld(self.c_prev, gh + j),
-                        dh: ld(self.dh_out, gh + j) + ld(dh, rh + j),
-                        dc: ld(dc, rh + j),
+                        i: load8(zr, j),
+                        f: load8(zr, h + j),
+                        g: load8(zr, 2 * h + j),
+                        o: load8(zr, 3 * h + j),
+                        tanh_c: load8(self.tanh_c, gh + j),
+                        c_prev: load8(self.c_prev, gh + j),
+                        dh: load8(self.dh_out, gh + j) + load8(dh, rh + j),
+                        dc: load8(dc, rh + j),
                     };
                     let (dzi, dc_next) = cell.backward(f32x8::ONE);
-                    for (q, v) in dzi.iter().enumerate() {
-                        dzr[q * h + j..q * h + j + 8].copy_from_slice(&v.to_array());
+                    for (q, &v) in dzi.iter().enumerate() {
+                        store8(dzr, q * h + j, v);
                     }
-                    dc[rh + j..rh + j + 8].copy_from_slice(&dc_next.to_array());
+                    store8(dc, rh + j, dc_next);
                 }
                 for j in lanes..h {
                     let cell = CellGrad {
