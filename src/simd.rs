@@ -19,6 +19,7 @@ use crate::geometry::{
 };
 use crate::observation::{ABSENT, NORMALISERS, OBS_DIM};
 use crate::scenario::DT;
+use std::mem::MaybeUninit;
 use wide::f64x4;
 
 /// Scenarios per SIMD vector.
@@ -242,11 +243,13 @@ impl MergingX4 {
 /// Every car's IDM acceleration to its leader (`lead` = the leaders' speeds and the gaps), then
 /// the yielding rule of spec 5.3 steps 3-5, into `out` (and the plain IDM into `idm_out` with
 /// `IDM`). Where no lane has a merging vehicle in the gate, the IDM alone. Otherwise every car
-/// also gets its time to merge, its yielding test and its IDM to the merging vehicle, branch-free
-/// in the same pass, and one store of the lower acceleration where it yields: a first pass that
-/// picked the yielding cars and a second IDM for those alone cost more (its
-/// `out[i] = take.select(a, out[i])` compiled to a masked store, `vmaskmovpd`, microcoded on AMD
-/// cores), and the two IDMs of a car share their free-road term (v / v_des)⁴, one division.
+/// also gets its time to merge and its yielding test, and only the slots where some lane
+/// yields get the IDM to the merging vehicle, in a second pass over those slots: in dense
+/// traffic 18 % of those slots (5 % of their cars), so the second IDM's division and its twenty-odd
+/// instructions run on one slot in five. The second pass blends with the first pass's own
+/// acceleration kept beside the slot, not with a reload of `out[k]`: `out[k] =
+/// take.select(a, out[k])` compiles to a masked store, `vmaskmovpd`, microcoded on AMD cores.
+/// The two IDMs of a car share their free-road term (v / v_des)⁴, one division.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn idm_pass<const IDM: bool>(
@@ -296,8 +299,13 @@ fn idm_pass_with<const IDM: bool>(
         return;
     }
     let zero = sp(0.0);
-    // The merging vehicle's headway is measured from the merge point (spec 5.3 step 5).
-    let g_base = sp(MAIN_LANE_LENGTH) + (m.ego.s - sp(CIDM_MERGE_LANE_LENGTH));
+    // The slots where some lane yields, with what their second IDM needs: the slot, the
+    // yielding lanes, the free-road term and the IDM to the leader. Every slot writes its
+    // entry and only a yielding one moves the count on, so the list is built without a
+    // branch (a branch on `yields.any()` would mispredict about one slot in five). The list
+    // is left uninitialised: zeroing its 1.8 kB cost more than the second pass saved.
+    let mut pending = [const { MaybeUninit::<(usize, F, F, F)>::uninit() }; MAX_CARS];
+    let mut n_pending = 0;
     for k in 0..n {
         let (lead_v, gap) = leader(k);
         let r4 = free_road_term(v[k], desired_speed[k]);
@@ -305,9 +313,22 @@ fn idm_pass_with<const IDM: bool>(
         if IDM {
             idm_out[k] = a_idm;
         }
+        out[k] = a_idm;
         let ttm_a = (sp(MAIN_LANE_LENGTH) - s[k]) / v[k];
         let ignore = ttm_a.simd_lt(zero) | ttm_a.simd_lt(m.ttm_b) | m.ttm_b_inf;
         let yields = ignore.select(zero, m.gate & m.ttm_b.simd_lt(cooperation[k] * ttm_a));
+        pending[n_pending].write((k, yields, r4, a_idm));
+        n_pending += yields.any() as usize;
+    }
+    // SAFETY: every iteration writes a whole entry at `n_pending` before it may move the count
+    // on, so each of entries 0..n_pending was written (in the iteration that moved the count
+    // past it) and is an initialised `(usize, F, F, F)`, a type with no drop glue.
+    let pending = unsafe {
+        &*(&pending[..n_pending] as *const [MaybeUninit<_>] as *const [(usize, F, F, F)])
+    };
+    // The merging vehicle's headway is measured from the merge point (spec 5.3 step 5).
+    let g_base = sp(MAIN_LANE_LENGTH) + (m.ego.s - sp(CIDM_MERGE_LANE_LENGTH));
+    for &(k, yields, r4, a_idm) in pending {
         let g_m = g_base - s[k] - sp(CAR_LENGTH);
         let a_merge = idm_with_free_road(v[k], m.ego.v, g_m, r4, negative_gap);
         let take = yields & a_merge.simd_lt(a_idm);
