@@ -191,6 +191,89 @@ impl<'a> OutView<'a> {
 
     /// Columns of a freshly reset env.
     fn clear(&mut self, l: usize) {
+        self.rows(l, 1).clear(0);
+    }
+
+    /// Record a step's outcome for env `l` (its observation is already in `obs`). Returns
+    /// `true` when the env must be reset now (`SameStep`), after copying the final observation.
+    fn record(
+        &mut self,
+        l: usize,
+        o: &StepOutcome,
+        t: u32,
+        book: &mut Book,
+        mode: Autoreset,
+    ) -> bool {
+        self.rows(l, 1).record(0, o, t, book, mode)
+    }
+
+    /// `record` for the envs of rows `base..base + outcomes.len()` (one batch chunk), whose
+    /// episode clocks are `t` and books `books`; an env whose book is already `done` (waiting
+    /// from an earlier step) gets the columns of a reset env instead. Returns the bitmask of the
+    /// envs to reset now.
+    fn record_rows(
+        &mut self,
+        base: usize,
+        outcomes: &[StepOutcome],
+        t: &[u32],
+        books: &mut [Book],
+        mode: Autoreset,
+    ) -> u32 {
+        let mut rows = self.rows(base, outcomes.len());
+        let mut reset_now = 0;
+        for (l, ((o, &t), book)) in outcomes.iter().zip(t).zip(books).enumerate() {
+            let now = if book.done {
+                rows.clear(l);
+                true
+            } else {
+                rows.record(l, o, t, book, mode)
+            };
+            reset_now |= (now as u32) << l;
+        }
+        reset_now
+    }
+
+    /// The outcome columns of envs `base..base + n`.
+    #[inline(always)]
+    fn rows(&mut self, base: usize, n: usize) -> Rows<'_> {
+        let (env, obs) = (base..base + n, base * OBS_DIM..(base + n) * OBS_DIM);
+        Rows {
+            obs: &self.obs[obs.clone()],
+            reward: &mut self.reward[env.clone()],
+            terminated: &mut self.terminated[env.clone()],
+            truncated: &mut self.truncated[env.clone()],
+            collision: &mut self.collision[env.clone()],
+            goal: &mut self.goal[env.clone()],
+            timeout: &mut self.timeout[env.clone()],
+            episode_length: &mut self.episode_length[env.clone()],
+            episode_return: &mut self.episode_return[env.clone()],
+            final_obs: &mut self.final_obs[obs],
+            has_final_obs: &mut self.has_final_obs[env],
+        }
+    }
+}
+
+/// The outcome columns of a run of envs, sliced once: each column holds exactly the run's envs,
+/// so writing an env's outcome checks no bounds (checked column by column, the nine checks and
+/// the reloads of the nine column pointers were half of `record`'s instructions).
+struct Rows<'b> {
+    obs: &'b [f32],
+    reward: &'b mut [f32],
+    terminated: &'b mut [bool],
+    truncated: &'b mut [bool],
+    collision: &'b mut [bool],
+    goal: &'b mut [bool],
+    timeout: &'b mut [bool],
+    episode_length: &'b mut [u32],
+    episode_return: &'b mut [f32],
+    final_obs: &'b mut [f32],
+    has_final_obs: &'b mut [bool],
+}
+
+impl Rows<'_> {
+    /// Columns of a freshly reset env.
+    #[inline(always)]
+    fn clear(&mut self, l: usize) {
         self.reward[l] = 0.0;
         self.terminated[l] = false;
         self.truncated[l] = false;
@@ -202,8 +285,7 @@ impl<'a> OutView<'a> {
         self.has_final_obs[l] = false;
     }
 
-    /// Record a step's outcome for env `l` (its observation is already in `obs`). Returns
-    /// `true` when the env must be reset now (`SameStep`), after copying the final observation.
+    /// `OutView::record` for env `l` of the run.
     #[inline(always)]
     fn record(
         &mut self,
@@ -238,32 +320,6 @@ impl<'a> OutView<'a> {
                 true
             }
         }
-    }
-
-    /// `record` for the envs of rows `base..base + outcomes.len()` (one batch chunk), whose
-    /// episode clocks are `t` and books `books`, with `record` inlined (called once per env it
-    /// was 5 % of a batch step); an env whose book is already `done` (waiting from an earlier
-    /// step) gets the columns of a reset env instead. Returns the bitmask of the envs to reset
-    /// now.
-    fn record_rows(
-        &mut self,
-        base: usize,
-        outcomes: &[StepOutcome],
-        t: &[u32],
-        books: &mut [Book],
-        mode: Autoreset,
-    ) -> u32 {
-        let mut reset_now = 0;
-        for (l, ((o, &t), book)) in outcomes.iter().zip(t).zip(books).enumerate() {
-            let now = if book.done {
-                self.clear(base + l);
-                true
-            } else {
-                self.record(base + l, o, t, book, mode)
-            };
-            reset_now |= (now as u32) << l;
-        }
-        reset_now
     }
 }
 
