@@ -811,11 +811,16 @@ impl VecEnv {
                 got: actions.len(),
             });
         }
-        if let Some(env) = actions.iter().position(|&a| !crate::action::is_valid(a)) {
-            return Err(EnvError::InvalidAction {
-                env,
-                action: actions[env],
-            });
+        // One branch-free pass, which vectorises, and the search only on failure: run before
+        // the threads start, the early-exit search alone was 1 % of a two-thread step.
+        let valid = |a: u8| crate::action::is_valid(a);
+        if !actions.iter().fold(true, |ok, &a| ok & valid(a)) {
+            if let Some(env) = actions.iter().position(|&a| !valid(a)) {
+                return Err(EnvError::InvalidAction {
+                    env,
+                    action: actions[env],
+                });
+            }
         }
         if self.autoreset == Autoreset::Disabled {
             if let Some(env) = (0..self.n_envs).find(|&i| self.is_done(i)) {
