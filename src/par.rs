@@ -31,13 +31,24 @@ impl Par {
     pub fn pool(self) -> Option<rayon::ThreadPool> {
         match self {
             Par::Seq | Par::Threads(0) | Par::Threads(1) => None,
-            Par::Threads(n) => Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .thread_name(|i| format!("coopmerge-{i}"))
-                    .build()
-                    .expect("cannot start the rayon thread pool"),
-            ),
+            Par::Threads(n) => Some(build_pool(n)),
         }
     }
+
+    /// A rayon pool of one thread fewer, for work that the calling thread shares (as
+    /// `VecEnv::step` does), or `None` for sequential work.
+    pub fn helpers(self) -> Option<rayon::ThreadPool> {
+        match self {
+            Par::Seq | Par::Threads(0) | Par::Threads(1) => None,
+            Par::Threads(n) => Some(build_pool(n - 1)),
+        }
+    }
+}
+
+fn build_pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .thread_name(|i| format!("coopmerge-{i}"))
+        .build()
+        .expect("cannot start the rayon thread pool")
 }

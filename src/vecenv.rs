@@ -12,6 +12,8 @@ use crate::par::Par;
 use crate::rng::{stream, Domain, Rng};
 use crate::scenario::{Scenario, StepOutcome};
 use crate::simd::LANES;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 /// What happens after an episode ends (Gymnasium's names).
 #[derive(
@@ -520,43 +522,83 @@ enum State {
     Batch(Vec<BatchChunk>),
 }
 
-/// Run `leaf` over runs of units (one env each for the scalar engine, one chunk of 4 for the
-/// batch engine) with their slice of the outputs, splitting recursively across the pool's
-/// threads.
-fn run_units<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
+/// A run of units with its envs' outputs, waiting for a thread to take it.
+type Run<'a, U> = (&'a mut [U], OutView<'a>);
+
+/// Most tasks `run_pooled` splits a step into.
+const MAX_TASKS: usize = 64;
+
+/// Run `leaf` over runs of at most `grain` units (one env each for the scalar engine, one chunk
+/// of 4 for the batch engine, `per` envs of `view` each) with their slice of the outputs: on
+/// the calling thread alone without `helpers` or with one run's worth of units, else on the
+/// calling thread and the helpers' threads together, each taking the next run until none is
+/// left. Each env's results are its own whichever thread steps it.
+///
+/// The calling thread works instead of waiting: handed to `ThreadPool::install`, a step put it
+/// to sleep on a condition variable until the pool's last task ended, and waking it took about
+/// 10 µs per step on the 2-core VM, 4 % of a two-thread step of 4096 envs. At the end it
+/// spins until the helpers' runs are done, which is at most one run's time.
+fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
+    helpers: Option<&rayon::ThreadPool>,
     units: &mut [U],
     per: usize,
     view: OutView<'_>,
     grain: usize,
     leaf: &L,
 ) {
-    if units.len() <= grain {
-        leaf(units, view);
-    } else {
-        let mid = units.len() / 2;
-        let (a, b) = units.split_at_mut(mid);
-        let cut = (mid * per).min(view.len());
-        let (va, vb) = view.split_at(cut);
-        rayon::join(
-            || run_units(a, per, va, grain, leaf),
-            || run_units(b, per, vb, grain, leaf),
-        );
+    let pool = match helpers {
+        Some(pool) if units.len() > grain => pool,
+        _ => return leaf(units, view),
+    };
+    // The runs, split off in order; the last one takes what is left past MAX_TASKS - 1.
+    let mut runs: [Mutex<Option<Run<'_, U>>>; MAX_TASKS] =
+        std::array::from_fn(|_| Mutex::new(None));
+    let (mut units, mut view) = (units, view);
+    let mut n_runs = 0;
+    while !units.is_empty() {
+        let take = if n_runs + 1 == MAX_TASKS {
+            units.len()
+        } else {
+            grain.min(units.len())
+        };
+        let (u, rest) = units.split_at_mut(take);
+        let cut = (take * per).min(view.len());
+        let (v, rest_view) = view.split_at(cut);
+        runs[n_runs] = Mutex::new(Some((u, v)));
+        (units, view) = (rest, rest_view);
+        n_runs += 1;
     }
+    let runs = &runs[..n_runs];
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    let work = || {
+        while let Some(run) = runs.get(next.fetch_add(1, Ordering::Relaxed)) {
+            // Counted even when `leaf` panics, so that the calling thread stops spinning and
+            // the scope passes the panic on.
+            let _done = Finished(&finished);
+            let taken = run.lock().map(|mut r| r.take()).unwrap_or(None);
+            if let Some((u, v)) = taken {
+                leaf(u, v);
+            }
+        }
+    };
+    pool.in_place_scope(|scope| {
+        for _ in 0..pool.current_num_threads() {
+            scope.spawn(|_| work());
+        }
+        work();
+        while finished.load(Ordering::Acquire) < n_runs {
+            std::hint::spin_loop();
+        }
+    });
 }
 
-/// `run_units` on `pool` when there is more than one task's worth of units (`grain`), else
-/// inline on the calling thread.
-fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
-    pool: Option<&rayon::ThreadPool>,
-    units: &mut [U],
-    per: usize,
-    view: OutView<'_>,
-    grain: usize,
-    leaf: &L,
-) {
-    match pool {
-        Some(p) if units.len() > grain => p.install(|| run_units(units, per, view, grain, leaf)),
-        _ => run_units(units, per, view, usize::MAX, leaf),
+/// Counts one finished run when dropped.
+struct Finished<'a>(&'a AtomicUsize);
+
+impl Drop for Finished<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, Ordering::Release);
     }
 }
 
@@ -574,6 +616,7 @@ pub struct VecEnv {
     n_envs: usize,
     autoreset: Autoreset,
     state: State,
+    /// the threads beside the caller's (`Par::helpers`)
     pool: Option<rayon::ThreadPool>,
     par: Par,
     /// env steps taken since construction (a vector step of N envs counts N)
@@ -620,7 +663,7 @@ impl VecEnv {
             n_envs,
             autoreset,
             state,
-            pool: par.pool(),
+            pool: par.helpers(),
             par,
             env_steps: 0,
         })
@@ -979,5 +1022,77 @@ impl VecEnv {
             State::Scalar(slots) => slots[i].sc = *sc,
             State::Batch(chunks) => chunks[i / LANES].chunk.write_lane(i % LANES, sc),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Runs `run_pooled` over `n_units` units of `per` envs each and returns, per env, the
+    /// unit that wrote it (u32::MAX where none did) and how many times each unit was visited.
+    fn visit(n_units: usize, per: usize, grain: usize, threads: usize) -> (Vec<u32>, Vec<u32>) {
+        let n_envs = n_units * per - per / 2; // a short last unit, as in a partial chunk
+        let mut out = StepBatch::new(n_envs);
+        out.episode_length.fill(u32::MAX);
+        let actions = vec![1u8; n_envs];
+        let mut units: Vec<(usize, u32)> = (0..n_units).map(|u| (u, 0)).collect();
+        let pool = Par::threads(threads).helpers();
+        run_pooled(
+            pool.as_ref(),
+            &mut units,
+            per,
+            out.view(&actions),
+            grain,
+            &|run: &mut [(usize, u32)], v: OutView<'_>| {
+                for (k, (u, visits)) in run.iter_mut().enumerate() {
+                    *visits += 1;
+                    for e in k * per..((k + 1) * per).min(v.episode_length.len()) {
+                        v.episode_length[e] = *u as u32;
+                    }
+                }
+            },
+        );
+        (out.episode_length, units.iter().map(|u| u.1).collect())
+    }
+
+    #[test]
+    fn run_pooled_gives_every_unit_its_own_rows_once() {
+        // Fewer runs than threads, many, and more than MAX_TASKS (the last run takes the rest).
+        for (n_units, grain) in [(5, 2), (37, 3), (300, 2), (8, 8), (9, 8)] {
+            for threads in [1, 2, 3, 5] {
+                for per in [1, LANES] {
+                    let (writer, visits) = visit(n_units, per, grain, threads);
+                    assert!(
+                        visits.iter().all(|&v| v == 1),
+                        "{n_units} {grain} {threads}"
+                    );
+                    let expected: Vec<u32> = (0..writer.len()).map(|e| (e / per) as u32).collect();
+                    assert_eq!(
+                        writer, expected,
+                        "{n_units} units, grain {grain}, {threads} threads"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_panicking_run_reaches_the_caller_instead_of_hanging_it() {
+        let pool = Par::threads(2).helpers();
+        let mut out = StepBatch::new(64);
+        let actions = vec![1u8; 64];
+        let mut units: Vec<usize> = (0..64).collect();
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run_pooled(
+                pool.as_ref(),
+                &mut units,
+                1,
+                out.view(&actions),
+                4,
+                &|run: &mut [usize], _: OutView<'_>| assert!(!run.contains(&41), "run 41"),
+            )
+        }));
+        assert!(caught.is_err());
     }
 }
