@@ -196,20 +196,7 @@ impl<'a> OutView<'a> {
         self.rows(l, 1).clear(0);
     }
 
-    /// Record a step's outcome for env `l` (its observation is already in `obs`). Returns
-    /// `true` when the env must be reset now (`SameStep`), after copying the final observation.
-    fn record(
-        &mut self,
-        l: usize,
-        o: &StepOutcome,
-        t: u32,
-        book: &mut Book,
-        mode: Autoreset,
-    ) -> bool {
-        self.rows(l, 1).record(0, o, t, book, mode)
-    }
-
-    /// `record` for the envs of rows `base..base + outcomes.len()` (one batch chunk), whose
+    /// `Rows::record` for the envs of rows `base..base + outcomes.len()` (one batch chunk), whose
     /// episode clocks are `t` and books `books`; an env whose book is already `done` (waiting
     /// from an earlier step) gets the columns of a reset env instead. Returns the bitmask of the
     /// envs to reset now.
@@ -287,7 +274,9 @@ impl Rows<'_> {
         self.has_final_obs[l] = false;
     }
 
-    /// `OutView::record` for env `l` of the run.
+    /// Record a step's outcome for env `l` of the run (its observation is already in `obs`).
+    /// Returns `true` when the env must be reset now (`SameStep`), after copying the final
+    /// observation.
     #[inline(always)]
     fn record(
         &mut self,
@@ -893,7 +882,7 @@ impl VecEnv {
                     slot.book.update(prev, action, &slot.sc, &cfg);
                 }
                 slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
-                if v.record(k, &o, slot.sc.t, &mut slot.book, mode) {
+                if v.rows(k, 1).record(0, &o, slot.sc.t, &mut slot.book, mode) {
                     slot.sc = slot.book.fresh(&cfg);
                     slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
                 }
