@@ -898,20 +898,13 @@ impl VecEnv {
                     let actions = &v.actions[base..base + m];
                     let pre_step = belief.then_some(bc.chunk);
                     let outcomes = bc.chunk.step(actions, &cfg, n_max);
-                    let roles = {
-                        let obs = &mut v.obs[base * OBS_DIM..(base + m) * OBS_DIM];
-                        let mut rows: [&mut [f32]; LANES] = Default::default();
-                        for (l, row) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
-                            rows[l] = row;
-                        }
-                        if belief {
-                            bc.chunk.observe_with_roles(oc, n_max, &mut rows[..m])
-                        } else {
-                            bc.chunk.observe(oc, n_max, &mut rows[..m]);
-                            [[None; 4]; LANES]
-                        }
-                    };
+                    let obs = &mut v.obs[base * OBS_DIM..(base + m) * OBS_DIM];
+                    let mut rows: [&mut [f32]; LANES] = Default::default();
+                    for (l, row) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
+                        rows[l] = row;
+                    }
                     if let (Some(pre), Some(bcfg)) = (&pre_step, &cfg.belief) {
+                        let roles = bc.chunk.observe_with_roles(oc, n_max, &mut rows[..m]);
                         // Batched belief update: the common prediction runs in SIMD for 4 envs.
                         let evidence = pre.belief_evidence(actions, &bc.chunk, &cfg, n_max);
                         let n_cars = pre.lane_cars();
@@ -919,9 +912,11 @@ impl VecEnv {
                             let book = &mut bc.books[l];
                             if let (false, Some(b)) = (book.done, &mut book.belief) {
                                 b.apply(&evidence[l], n_cars[l]);
-                                b.encode_roles(roles[l], bcfg.encoding, v.obs_row(base + l));
+                                b.encode_roles(roles[l], bcfg.encoding, rows[l]);
                             }
                         }
+                    } else {
+                        bc.chunk.observe(oc, n_max, &mut rows[..m]);
                     }
                     let mut ending =
                         v.record_rows(base, &outcomes[..m], &bc.chunk.t, &mut bc.books, mode);
