@@ -526,7 +526,7 @@ const MAX_TASKS: usize = 64;
 /// The calling thread works instead of waiting: handed to `ThreadPool::install`, a step put it
 /// to sleep on a condition variable until the pool's last task ended, and waking it took about
 /// 10 µs per step on the 2-core VM, 4 % of a two-thread step of 4096 envs. At the end it
-/// spins until the helpers' runs are done, which is at most one run's time.
+/// spins until the helpers' runs are done, which is at most one run's time (then yields).
 fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
     helpers: Option<&rayon::ThreadPool>,
     units: &mut [U],
@@ -576,11 +576,23 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
             scope.spawn(|_| work());
         }
         work();
+        // Spin for about the length of a run, then yield: with more threads than cores the
+        // helper being waited for may need this thread's core.
+        let mut spins = 0u32;
         while finished.load(Ordering::Acquire) < n_runs {
-            std::hint::spin_loop();
+            if spins < SPINS_BEFORE_YIELDING {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
         }
     });
 }
+
+/// Spins of the calling thread at the end of a step before it yields instead: about 50 µs
+/// (a `pause` takes tens of cycles), the order of one run of a two-thread step of 4096 envs.
+const SPINS_BEFORE_YIELDING: u32 = 4096;
 
 /// Counts one finished run when dropped.
 struct Finished<'a>(&'a AtomicUsize);
