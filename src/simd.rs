@@ -245,9 +245,9 @@ impl MergingX4 {
 /// `IDM`). Where no lane has a merging vehicle in the gate, the IDM alone. Otherwise every car
 /// also gets its time to merge and its yielding test, and only the slots where some lane
 /// yields get the IDM to the merging vehicle, in a second pass over those slots: in dense
-/// traffic 18 % of those slots (5 % of their cars), so the second IDM's division and its twenty-odd
-/// instructions run on one slot in five. The second pass blends with the first pass's own
-/// acceleration kept beside the slot, not with a reload of `out[k]`: `out[k] =
+/// traffic 18 % of the gated slots (5 % of the cars), so the second IDM's division and its
+/// twenty-odd instructions run on one slot in five. The second pass blends with the first
+/// pass's acceleration kept beside the slot, not with a reload of `out[k]`: `out[k] =
 /// take.select(a, out[k])` compiles to a masked store, `vmaskmovpd`, microcoded on AMD cores.
 /// The two IDMs of a car share their free-road term (v / v_des)⁴, one division.
 #[allow(clippy::too_many_arguments)]

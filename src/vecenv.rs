@@ -514,8 +514,8 @@ enum State {
 /// A run of units with its envs' outputs, waiting for a thread to take it.
 type Run<'a, U> = (&'a mut [U], OutView<'a>);
 
-/// Most tasks `run_pooled` splits a step into.
-const MAX_TASKS: usize = 64;
+/// Most runs `run_pooled` splits a step into.
+const MAX_RUNS: usize = 64;
 
 /// Run `leaf` over runs of at most `grain` units (one env each for the scalar engine, one chunk
 /// of 4 for the batch engine, `per` envs of `view` each) with their slice of the outputs: on
@@ -539,13 +539,12 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
         Some(pool) if units.len() > grain => pool,
         _ => return leaf(units, view),
     };
-    // The runs, split off in order; the last one takes what is left past MAX_TASKS - 1.
-    let mut runs: [Mutex<Option<Run<'_, U>>>; MAX_TASKS] =
-        std::array::from_fn(|_| Mutex::new(None));
+    // The runs, split off in order; the last one takes what is left past MAX_RUNS - 1.
+    let mut runs: [Mutex<Option<Run<'_, U>>>; MAX_RUNS] = std::array::from_fn(|_| Mutex::new(None));
     let (mut units, mut view) = (units, view);
     let mut n_runs = 0;
     while !units.is_empty() {
-        let take = if n_runs + 1 == MAX_TASKS {
+        let take = if n_runs + 1 == MAX_RUNS {
             units.len()
         } else {
             grain.min(units.len())
@@ -1054,7 +1053,7 @@ mod tests {
 
     #[test]
     fn run_pooled_gives_every_unit_its_own_rows_once() {
-        // Fewer runs than threads, many, and more than MAX_TASKS (the last run takes the rest).
+        // Fewer runs than threads, many, and more than MAX_RUNS (the last run takes the rest).
         for (n_units, grain) in [(5, 2), (37, 3), (300, 2), (8, 8), (9, 8)] {
             for threads in [1, 2, 3, 5] {
                 for per in [1, LANES] {
