@@ -434,9 +434,10 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
 /// two blends per car for its leader: a third of the checked kernel's leader search.
 ///
 /// Lanes with fewer than two cars must be empty (a lone car is never tie-free); slots of
-/// absent cars get garbage, as in the checked kernel. Without `EGO` the ego must be one the
-/// cars cannot see (on the ramp below the 20 m gate, as in the burn-in of spec 8.1), and the
-/// kernel skips its leader tests.
+/// absent cars get garbage, as in the checked kernel. Without `EGO` no lane's ego may be on the
+/// main lane (in the burn-in of spec 8.1 it is on the ramp below the 20 m gate, and the cars
+/// cannot see it at all), and the kernel skips the ego's leader tests, as it does with `EGO`
+/// when no lane's ego is on the main lane.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
@@ -457,19 +458,20 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
     let zero = sp(0.0);
     let ego_cand_s = ego.main.select(ego.s, inf);
     let merging = MergingX4::new(ego);
-    debug_assert!(
-        EGO || !(ego.main | merging.gate).any(),
-        "an ego the cars can see"
-    );
+    debug_assert!(EGO || !ego.main.any(), "an ego the cars can see");
+    // Where no lane's ego is on the main lane, no ego leads a car or takes the ring rule: the
+    // leaders without the ego's tests are the same, and most gated chunks (the ego on the
+    // ramp in every lane) take them.
+    let sees_ego = EGO && ego.main.any();
     // The leader of each car computed inside the IDM loop: few values, and its compares and
     // blends fill the issue slots the loop's divisions leave idle.
-    let leader = |k: usize| {
+    let leader = |k: usize, sees_ego: bool| {
         let s_i = s[k];
         let (next_s, next_v) = (slot_ahead(s, s, k), slot_ahead(v, s, k));
         let d = next_s - s_i;
         let front = d.simd_lt(zero);
-        if !EGO {
-            // The burn-in's cars see no ego: the ring vehicle is the rear-most car.
+        if !sees_ego {
+            // The cars see no ego: the ring vehicle is the rear-most car.
             let g = front.select(sp(RING_LENGTH) - s_i + next_s, d - sp(CAR_LENGTH));
             return (next_v, g);
         }
@@ -487,17 +489,32 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
             ego_leads.select(d_e - sp(CAR_LENGTH), g),
         )
     };
-    idm_pass::<IDM>(
-        s,
-        v,
-        cooperation,
-        desired_speed,
-        leader,
-        &merging,
-        negative_gap,
-        out,
-        idm_out,
-    );
+    // One pass per case, each with its leader a constant closure.
+    if sees_ego {
+        idm_pass::<IDM>(
+            s,
+            v,
+            cooperation,
+            desired_speed,
+            |k| leader(k, true),
+            &merging,
+            negative_gap,
+            out,
+            idm_out,
+        );
+    } else {
+        idm_pass::<IDM>(
+            s,
+            v,
+            cooperation,
+            desired_speed,
+            |k| leader(k, false),
+            &merging,
+            negative_gap,
+            out,
+            idm_out,
+        );
+    }
 }
 
 /// Two bitmasks over the lanes of cars in slots `0..n`: those not in road order (with two or
@@ -645,6 +662,16 @@ pub fn collision_candidates(ex: F, ey: F, s_car: F) -> u32 {
     let dy = sp(0.0) - ey;
     let r = sp(crate::collision::PREFILTER_DX);
     (dx.abs().simd_le(r) & dy.abs().simd_le(r)).to_bitmask()
+}
+
+/// Whether some lane's ego, at global y `ey`, is within the collision pre-filter's reach of
+/// the main lane (y = 0): where none is, `collision_candidates` finds no car.
+#[inline(always)]
+pub fn within_reach_of_main_lane(ey: F) -> bool {
+    (sp(0.0) - ey)
+        .abs()
+        .simd_le(sp(crate::collision::PREFILTER_DX))
+        .any()
 }
 
 /// Twin of `observation::features_raw`: the raw 15 features of 4 scenarios, one row per slot.

@@ -296,6 +296,7 @@ proptest! {
         scs in [spread_scene(), spread_scene(), spread_scene(), spread_scene()],
         actions in prop::collection::vec([1u8..=7, 1u8..=7, 1u8..=7, 1u8..=7], 1..40),
         brake in any::<bool>(),
+        ramp_s in [0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64],
     ) {
         use coopmerge::simd::{
             cidm_accelerations_road_order, cidm_accelerations_road_order_tie_free, EgoX4, F,
@@ -351,6 +352,19 @@ proptest! {
                 );
                 same(&a_tf, &a, "acceleration without an ego")?;
                 same(&i_tf, &i, "IDM without an ego")?;
+                // Every lane's ego on the ramp, in the gate or not (merging, but leading no
+                // car): the kernel takes the leaders without the ego's tests.
+                let ramp = EgoX4 { s: F::new(ramp_s), v: chunk.ego_v, main: F::ZERO };
+                cidm_accelerations_road_order::<true>(
+                    ramp, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
+                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a, &mut i,
+                );
+                cidm_accelerations_road_order_tie_free::<true, true>(
+                    ramp, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
+                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a_tf, &mut i_tf,
+                );
+                same(&a_tf, &a, "acceleration with the egos on the ramp")?;
+                same(&i_tf, &i, "IDM with the egos on the ramp")?;
                 compared += 1;
             }
             chunk.step(acts, &cfg, MAX_CARS);
