@@ -225,24 +225,30 @@ struct MergingX4 {
     /// the ego's time to merge
     ttm_b: F,
     ttm_b_inf: F,
+    /// lanes in the gate where ttm_b is not +inf: elsewhere no car yields
+    yielding_possible: F,
 }
 
 impl MergingX4 {
     #[inline(always)]
     fn new(ego: EgoX4) -> Self {
         let ttm_b = (sp(CIDM_MERGE_LANE_LENGTH) - ego.s) / ego.v;
+        let gate = ego.main.simd_eq(sp(0.0)) & ego.s.simd_ge(sp(MERGE_GATE));
+        let ttm_b_inf = ttm_b.simd_eq(sp(f64::INFINITY));
         MergingX4 {
             ego,
-            gate: ego.main.simd_eq(sp(0.0)) & ego.s.simd_ge(sp(MERGE_GATE)),
+            gate,
             ttm_b,
-            ttm_b_inf: ttm_b.simd_eq(sp(f64::INFINITY)),
+            ttm_b_inf,
+            yielding_possible: gate & !ttm_b_inf,
         }
     }
 }
 
 /// Every car's IDM acceleration to its leader (`lead` = the leaders' speeds and the gaps), then
 /// the yielding rule of spec 5.3 steps 3-5, into `out` (and the plain IDM into `idm_out` with
-/// `IDM`). Where no lane has a merging vehicle in the gate, the IDM alone. Otherwise every car
+/// `IDM`). Where no lane has a merging vehicle in the gate that can be yielded to (one at rest
+/// has ttm_b = +inf, which every car ignores), the IDM alone. Otherwise every car
 /// also gets its time to merge and its yielding test, and only the slots where some lane
 /// yields get the IDM to the merging vehicle, in a second pass over those slots: in dense
 /// traffic 18 % of the gated slots (5 % of the cars), so the second IDM's division and its
@@ -287,7 +293,9 @@ fn idm_pass_with<const IDM: bool>(
     idm_out: &mut [F],
 ) {
     let n = s.len();
-    if !m.gate.any() {
+    // An ego at rest on the ramp (ttm_b = +inf) is ignored by every car (spec 5.3 step 3), and
+    // in random play it often waits there: such lanes need no yielding tests either.
+    if !m.yielding_possible.any() {
         for k in 0..n {
             let (lead_v, gap) = leader(k);
             let a_idm = idm_acceleration(v[k], lead_v, gap, desired_speed[k], negative_gap);

@@ -230,6 +230,11 @@ fn distance_ties_go_to_the_lowest_index_whatever_the_slot_order() {
     check_chunk_against_scalar([tie, quiet, quiet, quiet], &[[4; LANES]; 3], &cfg).unwrap();
 }
 
+/// An ego's speed, at rest one time in four.
+fn ego_speed() -> impl Strategy<Value = f64> {
+    prop_oneof![1 => Just(0.0), 3 => 0.0..8.0f64]
+}
+
 /// A scene with no two cars within 1e-9 m: n cars spread over [lo, 148) m, the ego on the
 /// ramp, on the main lane anywhere, or on the main lane exactly at a car's position (the ring
 /// rule's and the ego-leader test's tie with the ego).
@@ -297,6 +302,7 @@ proptest! {
         actions in prop::collection::vec([1u8..=7, 1u8..=7, 1u8..=7, 1u8..=7], 1..40),
         brake in any::<bool>(),
         ramp_s in [0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64],
+        ramp_v in [ego_speed(), ego_speed(), ego_speed(), ego_speed()],
     ) {
         use coopmerge::simd::{
             cidm_accelerations_road_order, cidm_accelerations_road_order_tie_free, EgoX4, F,
@@ -352,9 +358,10 @@ proptest! {
                 );
                 same(&a_tf, &a, "acceleration without an ego")?;
                 same(&i_tf, &i, "IDM without an ego")?;
-                // Every lane's ego on the ramp, in the gate or not (merging, but leading no
-                // car): the kernel takes the leaders without the ego's tests.
-                let ramp = EgoX4 { s: F::new(ramp_s), v: chunk.ego_v, main: F::ZERO };
+                // Every lane's ego on the ramp, in the gate or not, moving or at rest
+                // (merging, but leading no car): the kernel takes the leaders without the
+                // ego's tests, and the IDM alone where no moving ego is in the gate.
+                let ramp = EgoX4 { s: F::new(ramp_s), v: F::new(ramp_v), main: F::ZERO };
                 cidm_accelerations_road_order::<true>(
                     ramp, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
                     chunk.desired_speed(), cfg.idm_negative_gap, &mut a, &mut i,
