@@ -168,6 +168,7 @@ impl Chunk {
             &mut self.car_v[..n_max],
             &mut self.car_a[..n_max],
             &acc[..n_max],
+            self.n_cars,
         );
         self.tie_free = !(broken | close) & ((1 << LANES) - 1);
         broken

@@ -20,12 +20,14 @@ use crate::geometry::{
 use crate::observation::{ABSENT, NORMALISERS, OBS_DIM};
 use crate::scenario::DT;
 use std::mem::MaybeUninit;
-use wide::f64x4;
+use wide::{f64x4, i64x4};
 
 /// Scenarios per SIMD vector.
 pub const LANES: usize = 4;
 /// Four f64 lanes.
 pub type F = f64x4;
+/// Four i64 lanes.
+type I = i64x4;
 
 const _: () = assert!(COMFORTABLE_DECELERATION == 2.0 && MAX_ACCELERATION == 2.0);
 
@@ -534,52 +536,23 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
 /// (`features_raw`'s `ties_possible`).
 #[inline]
 pub fn road_order_check(s: &[F]) -> (u32, u32) {
-    let mut order = RoadOrder::new();
+    let inf = sp(f64::INFINITY);
+    let (mut falls, mut close) = (sp(0.0), sp(0.0));
     for k in 0..s.len() {
-        order.pair(s[k], slot_ahead(s, s, k));
+        // The pair of slot k with the car ahead of it (no pair where the slot is empty).
+        let present = s[k].simd_lt(inf);
+        let d = slot_ahead(s, s, k) - s[k];
+        falls += (present & d.simd_lt(sp(0.0))) & sp(1.0);
+        close |= present & d.abs().simd_le(sp(1e-9));
     }
-    order.finish(s)
-}
-
-/// `road_order_check`'s two tests, taken pair by pair of a car and the car ahead of it.
-struct RoadOrder {
-    /// per lane, the pairs where s falls
-    falls: F,
-    /// lanes with a pair within 1e-9 m
-    close: F,
-}
-
-impl RoadOrder {
-    #[inline(always)]
-    fn new() -> Self {
-        RoadOrder {
-            falls: sp(0.0),
-            close: sp(0.0),
-        }
-    }
-
-    /// The pair of a slot at `x` with the car ahead of it at `ahead` (no pair where the slot
-    /// is empty).
-    #[inline(always)]
-    fn pair(&mut self, x: F, ahead: F) {
-        let present = x.simd_lt(sp(f64::INFINITY));
-        let d = ahead - x;
-        self.falls += (present & d.simd_lt(sp(0.0))) & sp(1.0);
-        self.close |= present & d.abs().simd_le(sp(1e-9));
-    }
-
-    /// The two bitmasks, once every car `s` has been paired.
-    #[inline(always)]
-    fn finish(self, s: &[F]) -> (u32, u32) {
-        let several = match s.get(1) {
-            Some(second) => second.simd_lt(sp(f64::INFINITY)),
-            None => sp(0.0),
-        };
-        (
-            (several & self.falls.simd_ne(sp(1.0))).to_bitmask(),
-            self.close.to_bitmask(),
-        )
-    }
+    let several = match s.get(1) {
+        Some(second) => second.simd_lt(inf),
+        None => sp(0.0),
+    };
+    (
+        (several & falls.simd_ne(sp(1.0))).to_bitmask(),
+        close.to_bitmask(),
+    )
 }
 
 /// Twin of `scenario::kinematics`.
@@ -612,11 +585,31 @@ pub fn propagate_cars(s: &mut [F], v: &mut [F], a: &mut [F], acc: &[F]) {
 
 /// `propagate_cars` and then `road_order_check` of the moved cars, in one pass: each slot's
 /// pair with the slot ahead is checked as soon as both have moved, with no second pass over
-/// the positions. Returns `road_order_check`'s two bitmasks.
+/// the positions. `lane_cars` is the number of cars of each lane (they fill its first slots;
+/// at most `s.len()`). Returns `road_order_check`'s two bitmasks.
+///
+/// The pairs are checked without `road_order_check`'s test that the slot holds a car: an
+/// empty slot (+inf) of a lane with cars pairs with slot 0 at d = -inf, which counts as one
+/// more fall and is never close, so the lane is in road order when its falls number one plus
+/// its empty slots; a lane without cars pairs at d = NaN, which counts as nothing. Four
+/// instructions per slot less, and the falls are counted as integers.
 #[inline]
-pub fn propagate_and_check(s: &mut [F], v: &mut [F], a: &mut [F], acc: &[F]) -> (u32, u32) {
+pub fn propagate_and_check(
+    s: &mut [F],
+    v: &mut [F],
+    a: &mut [F],
+    acc: &[F],
+    lane_cars: [u8; LANES],
+) -> (u32, u32) {
     let n = s.len();
-    let mut order = RoadOrder::new();
+    let mut falls = I::ZERO;
+    let mut close = sp(0.0);
+    let mut pair = |x: F, ahead: F| {
+        let d = ahead - x;
+        // A comparison's lanes are -1 as integers.
+        falls -= wide::bytemuck::cast::<F, I>(d.simd_lt(sp(0.0)));
+        close |= d.abs().simd_le(sp(1e-9));
+    };
     for k in 0..n {
         propagate_cars(
             &mut s[k..k + 1],
@@ -626,13 +619,22 @@ pub fn propagate_and_check(s: &mut [F], v: &mut [F], a: &mut [F], acc: &[F]) -> 
         );
         // Slot k - 1 and the car ahead of it (slot k, or slot 0) have both moved.
         if k > 0 {
-            order.pair(s[k - 1], slot_ahead(s, s, k - 1));
+            pair(s[k - 1], slot_ahead(s, s, k - 1));
         }
     }
-    if n > 0 {
-        order.pair(s[n - 1], slot_ahead(s, s, n - 1));
+    if n == 0 {
+        return (0, 0);
     }
-    order.finish(s)
+    pair(s[n - 1], slot_ahead(s, s, n - 1));
+    let in_order = I::new(lane_cars.map(|c| 1 + n as i64 - i64::from(c)));
+    let several: I = wide::bytemuck::cast(match s.get(1) {
+        Some(second) => second.simd_lt(sp(f64::INFINITY)),
+        None => sp(0.0),
+    });
+    (
+        (several & !falls.simd_eq(in_order)).to_bitmask(),
+        close.to_bitmask(),
+    )
 }
 
 /// Twin of `scenario::advance` for the ego: returns the new (s, main-lane mask).

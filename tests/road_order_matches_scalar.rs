@@ -410,7 +410,9 @@ proptest! {
         let (mut s2, mut v2, mut a2) = (s, v, a);
         propagate_cars(&mut s[..n], &mut v[..n], &mut a[..n], &acc[..n]);
         let want = road_order_check(&s[..n]);
-        let got = propagate_and_check(&mut s2[..n], &mut v2[..n], &mut a2[..n], &acc[..n]);
+        let lane_cars = std::array::from_fn(|l| lanes[l].len().min(n) as u8);
+        let got =
+            propagate_and_check(&mut s2[..n], &mut v2[..n], &mut a2[..n], &acc[..n], lane_cars);
         prop_assert_eq!(got, want);
         let bits = |x: &[F; MAX_CARS]| x.map(|f| f.to_array().map(f64::to_bits));
         prop_assert_eq!(bits(&s2), bits(&s));
