@@ -5,7 +5,8 @@
 //!
 //! Bit-for-bit agreement with the scalar reference holds because both sides evaluate the same
 //! expression trees with correctly rounded IEEE operations (no FMA, no reciprocal tricks) and
-//! every branch of the scalar code is a `select` on the same comparison here. Absent cars are
+//! every branch of the scalar code is a `select` on the same comparison here (or a `vmaxpd` /
+//! `vminpd` whose result is exactly that select's, `at_least` and `at_most`). Absent cars are
 //! stored at s = +inf, which no search, leader test or collision can pick.
 
 use crate::cidm::{
@@ -36,12 +37,40 @@ fn sp(x: f64) -> F {
     F::splat(x)
 }
 
-/// Twin of `cidm::clamp_acceleration`.
+/// `x > lo ? x : lo` per lane: NaN, an equal value and either zero against a zero give `lo`.
+/// With AVX one `vmaxpd`, whose result is exactly that (its second operand unless the first
+/// is greater); elsewhere a select, as a platform's max may treat NaN otherwise.
+#[inline(always)]
+fn at_least(x: F, lo: F) -> F {
+    #[cfg(target_feature = "avx")]
+    {
+        x.fast_max(lo)
+    }
+    #[cfg(not(target_feature = "avx"))]
+    {
+        x.simd_gt(lo).select(x, lo)
+    }
+}
+
+/// `x < hi ? x : hi` per lane (`vminpd` with AVX), the twin of `at_least`.
+#[inline(always)]
+fn at_most(x: F, hi: F) -> F {
+    #[cfg(target_feature = "avx")]
+    {
+        x.fast_min(hi)
+    }
+    #[cfg(not(target_feature = "avx"))]
+    {
+        x.simd_lt(hi).select(x, hi)
+    }
+}
+
+/// Twin of `cidm::clamp_acceleration`: NaN lands on -d_max as there. Two instructions where
+/// two compares and two blends were (`a > 2 ? 2 : a >= -2 ? a : -2` gives the same bits:
+/// the forms differ only where `a` is a bound, and give that bound).
 #[inline(always)]
 pub fn clamp_acceleration(a: F) -> F {
-    let hi = a.simd_gt(sp(MAX_ACCELERATION));
-    let ok = a.simd_ge(sp(-MAX_DECELERATION));
-    hi.select(sp(MAX_ACCELERATION), ok.select(a, sp(-MAX_DECELERATION)))
+    at_most(at_least(a, sp(-MAX_DECELERATION)), sp(MAX_ACCELERATION))
 }
 
 /// Twin of `cidm::idm_acceleration`.
@@ -561,10 +590,8 @@ pub fn kinematics(v: F, a: F) -> (F, F) {
     let zero = sp(0.0);
     let ds = v * sp(DT) + sp(0.5) * a * sp(DT) * sp(DT);
     let v_new = v + a * sp(DT);
-    // `mask & x` is `mask.select(x, 0.0)` bit for bit (a comparison's lanes are all ones or
-    // all zeros). LLVM lowers the select as a sign-bit blend and spends a `vpcmpgtq` to spread
-    // the mask's sign before the `and`.
-    (ds.simd_gt(zero) & ds, v_new.simd_gt(zero) & v_new)
+    // `x > 0 ? x : +0`, one `vmaxpd` each (a compare and an `and` before).
+    (at_least(ds, zero), at_least(v_new, zero))
 }
 
 /// Move, clamp and wrap cars `0..n` with accelerations `acc`; absent cars stay at +inf.
@@ -819,4 +846,78 @@ pub fn squared_distance(a: &[F; OBS_DIM], b: &[F; OBS_DIM]) -> F {
         sq += d * d;
     }
     sq
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Edge values of the bounds' neighbourhoods: NaN, both zeros, both infinities, the bounds
+    /// and their neighbours.
+    const EDGES: [f64; 14] = [
+        f64::NAN,
+        -0.0,
+        0.0,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        2.0,
+        -2.0,
+        1.999_999_999_999_999_8,
+        2.000_000_000_000_000_4,
+        -1.999_999_999_999_999_8,
+        -2.000_000_000_000_000_4,
+        5e-324,
+        -5e-324,
+        0.75,
+    ];
+
+    #[test]
+    fn clamp_acceleration_gives_the_scalar_clamps_bits_at_the_edges() {
+        for x in EDGES {
+            let got = clamp_acceleration(sp(x)).to_array();
+            let want = crate::cidm::clamp_acceleration(x);
+            for lane in got {
+                assert_eq!(lane.to_bits(), want.to_bits(), "clamp of {x:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn at_least_and_at_most_are_the_strict_selects() {
+        for x in EDGES {
+            for bound in EDGES {
+                let (xs, bs) = (sp(x), sp(bound));
+                let lo = at_least(xs, bs).to_array()[0];
+                let hi = at_most(xs, bs).to_array()[0];
+                let want_lo = if x > bound { x } else { bound };
+                let want_hi = if x < bound { x } else { bound };
+                assert_eq!(
+                    lo.to_bits(),
+                    want_lo.to_bits(),
+                    "at_least({x:e}, {bound:e})"
+                );
+                assert_eq!(hi.to_bits(), want_hi.to_bits(), "at_most({x:e}, {bound:e})");
+            }
+        }
+    }
+
+    #[test]
+    fn kinematics_gives_the_scalar_bits_at_the_edges() {
+        for v in EDGES {
+            for a in EDGES {
+                let (ds, v_new) = kinematics(sp(v), sp(a));
+                let (want_ds, want_v) = crate::scenario::kinematics(v, a);
+                assert_eq!(
+                    ds.to_array()[0].to_bits(),
+                    want_ds.to_bits(),
+                    "ds of {v:e}, {a:e}"
+                );
+                assert_eq!(
+                    v_new.to_array()[0].to_bits(),
+                    want_v.to_bits(),
+                    "v of {v:e}, {a:e}"
+                );
+            }
+        }
+    }
 }
