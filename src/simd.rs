@@ -104,6 +104,21 @@ fn idm_with_free_road(v: F, v_oth: F, g: F, r4: F, negative_gap: NegativeGap) ->
     }
 }
 
+/// `body` for each slot `k` in 0..n in order, with the last slot apart: there `slot_ahead`
+/// knows that slot k + 1 does not exist, and in the loop that it does, so neither tests it
+/// (the test, its branch and two register copies were five instructions per slot of the
+/// C-IDM). A macro, so that the body is inlined in both places.
+macro_rules! each_slot {
+    ($n:expr, |$k:ident| $body:block) => {{
+        let n: usize = $n;
+        if n > 0 {
+            for $k in 0..n - 1 $body
+            let $k = n - 1;
+            $body
+        }
+    }};
+}
+
 /// The ego of 4 scenarios as the C-IDM sees it.
 #[derive(Debug, Clone, Copy)]
 pub struct EgoX4 {
@@ -327,14 +342,14 @@ fn idm_pass_with<const IDM: bool>(
     // An ego at rest on the ramp (ttm_b = +inf) is ignored by every car (spec 5.3 step 3), and
     // in random play it often waits there: such lanes need no yielding tests either.
     if !m.yielding_possible.any() {
-        for k in 0..n {
+        each_slot!(n, |k| {
             let (lead_v, gap) = leader(k);
             let a_idm = idm_acceleration(v[k], lead_v, gap, desired_speed[k], negative_gap);
             if IDM {
                 idm_out[k] = a_idm;
             }
             out[k] = a_idm;
-        }
+        });
         return;
     }
     let zero = sp(0.0);
@@ -345,7 +360,7 @@ fn idm_pass_with<const IDM: bool>(
     // is left uninitialised: zeroing its 1.8 kB cost more than the second pass saved.
     let mut pending = [const { MaybeUninit::<(usize, F, F, F)>::uninit() }; MAX_CARS];
     let mut n_pending = 0;
-    for k in 0..n {
+    each_slot!(n, |k| {
         let (lead_v, gap) = leader(k);
         let r4 = free_road_term(v[k], desired_speed[k]);
         let a_idm = idm_with_free_road(v[k], lead_v, gap, r4, negative_gap);
@@ -358,7 +373,7 @@ fn idm_pass_with<const IDM: bool>(
         let yields = ignore.select(zero, m.gate & m.ttm_b.simd_lt(cooperation[k] * ttm_a));
         pending[n_pending].write((k, yields, r4, a_idm));
         n_pending += yields.any() as usize;
-    }
+    });
     // SAFETY: every iteration writes a whole entry at `n_pending` before it may move the count
     // on, so each of entries 0..n_pending was written (in the iteration that moved the count
     // past it) and is an initialised `(usize, F, F, F)`, a type with no drop glue.
