@@ -21,7 +21,7 @@ use crate::geometry::{
 use crate::observation::{ABSENT, NORMALISERS, OBS_DIM};
 use crate::scenario::DT;
 use std::mem::MaybeUninit;
-use wide::{f64x4, i64x4};
+use wide::{f32x4, f64x4, i64x4};
 
 /// Scenarios per SIMD vector.
 pub const LANES: usize = 4;
@@ -837,16 +837,23 @@ fn neighbour_search<const TIES: bool>(
 /// for lanes `0..out.len()`.
 #[inline]
 pub fn normalise(rows: &[F; OBS_DIM], out: &mut [&mut [f32]]) {
-    // Vectors, not `[[f64; 4]; 15]`: an array of f64 is only 8-byte aligned, and its 32-byte
-    // stores split cache lines.
-    let mut lanes = [sp(0.0); OBS_DIM];
+    // Each quotient (in f64, as the scalar twin takes it) rounded to f32 four lanes at a time,
+    // then 4 x 4 f32 transposes: a lane's row is four stores. Lane by lane, each value was an
+    // extract, a conversion and a store.
+    const BLOCKS: usize = OBS_DIM.div_ceil(4);
+    let mut q = [f32x4::ZERO; 4 * BLOCKS];
     for k in 0..OBS_DIM {
-        lanes[k] = rows[k] / sp(NORMALISERS[k]);
+        let x = (rows[k] / sp(NORMALISERS[k])).to_array();
+        q[k] = f32x4::new(x.map(|x| x as f32));
+    }
+    let mut by_lane = [[f32x4::ZERO; LANES]; BLOCKS];
+    for (b, t) in by_lane.iter_mut().enumerate() {
+        *t = f32x4::transpose([q[4 * b], q[4 * b + 1], q[4 * b + 2], q[4 * b + 3]]);
     }
     for (l, row) in out.iter_mut().enumerate() {
         let row = &mut row[..OBS_DIM];
-        for k in 0..OBS_DIM {
-            row[k] = lanes[k].as_array()[l] as f32;
+        for (b, part) in row.chunks_mut(4).enumerate() {
+            part.copy_from_slice(&by_lane[b][l].to_array()[..part.len()]);
         }
     }
 }
