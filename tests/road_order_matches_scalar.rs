@@ -230,6 +230,30 @@ fn distance_ties_go_to_the_lowest_index_whatever_the_slot_order() {
     check_chunk_against_scalar([tie, quiet, quiet, quiet], &[[4; LANES]; 3], &cfg).unwrap();
 }
 
+/// The checked and the tie-free kernels on the chunk's cars with `ego`: the checked kernel's
+/// irregular lanes and [checked acceleration, checked IDM, tie-free acceleration, tie-free
+/// IDM]. Without `EGO` the tie-free kernel skips the ego's leader tests.
+fn both_kernels<const EGO: bool>(
+    ego: coopmerge::simd::EgoX4,
+    chunk: &Chunk,
+    gap: NegativeGap,
+) -> (u32, [[coopmerge::simd::F; MAX_CARS]; 4]) {
+    use coopmerge::simd::{
+        cidm_accelerations_road_order, cidm_accelerations_road_order_tie_free, F,
+    };
+    let mut out = [[F::ZERO; MAX_CARS]; 4];
+    let [a, i, a_tf, i_tf] = &mut out;
+    let (s, v, c, d) = (
+        chunk.car_s(),
+        chunk.car_v(),
+        chunk.cooperation(),
+        chunk.desired_speed(),
+    );
+    let irregular = cidm_accelerations_road_order::<true>(ego, s, v, c, d, gap, a, i);
+    cidm_accelerations_road_order_tie_free::<true, EGO>(ego, s, v, c, d, gap, a_tf, i_tf);
+    (irregular, out)
+}
+
 /// An ego's speed, at rest one time in four.
 fn ego_speed() -> impl Strategy<Value = f64> {
     prop_oneof![1 => Just(0.0), 3 => 0.0..8.0f64]
@@ -304,9 +328,7 @@ proptest! {
         ramp_s in [0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64],
         ramp_v in [ego_speed(), ego_speed(), ego_speed(), ego_speed()],
     ) {
-        use coopmerge::simd::{
-            cidm_accelerations_road_order, cidm_accelerations_road_order_tie_free, EgoX4, F,
-        };
+        use coopmerge::simd::{EgoX4, F};
         let cfg = ScenarioConfig {
             idm_negative_gap: if brake { NegativeGap::Brake } else { NegativeGap::Formula },
             ..ScenarioConfig::default()
@@ -319,18 +341,6 @@ proptest! {
         for acts in &actions {
             let (broken, close) = road_order_check(chunk.car_s());
             if broken | close == 0 {
-                let ego = EgoX4 { s: chunk.ego_s, v: chunk.ego_v, main: chunk.ego_main };
-                let (mut a, mut i) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
-                let (mut a_tf, mut i_tf) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
-                let irregular = cidm_accelerations_road_order::<true>(
-                    ego, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
-                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a, &mut i,
-                );
-                prop_assert_eq!(irregular, 0, "a tie-free chunk needs no fallback");
-                cidm_accelerations_road_order_tie_free::<true, true>(
-                    ego, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
-                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a_tf, &mut i_tf,
-                );
                 let same = |got: &[F; MAX_CARS], want: &[F; MAX_CARS], what: &str| {
                     for k in 0..MAX_CARS {
                         let present = chunk.car_s()[k].to_array().map(|s| s != f64::INFINITY);
@@ -343,33 +353,23 @@ proptest! {
                     }
                     Ok(())
                 };
+                let gap = cfg.idm_negative_gap;
+                let ego = EgoX4 { s: chunk.ego_s, v: chunk.ego_v, main: chunk.ego_main };
+                let (irregular, [a, i, a_tf, i_tf]) = both_kernels::<true>(ego, &chunk, gap);
+                prop_assert_eq!(irregular, 0, "a tie-free chunk needs no fallback");
                 same(&a_tf, &a, "acceleration")?;
                 same(&i_tf, &i, "IDM")?;
                 // The burn-in's variant: the same cars with an ego they cannot see (at the
                 // ramp start), against the checked kernel given that ego.
                 let hidden = EgoX4 { s: F::ZERO, v: chunk.ego_v, main: F::ZERO };
-                cidm_accelerations_road_order::<true>(
-                    hidden, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
-                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a, &mut i,
-                );
-                cidm_accelerations_road_order_tie_free::<true, false>(
-                    hidden, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
-                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a_tf, &mut i_tf,
-                );
+                let (_, [a, i, a_tf, i_tf]) = both_kernels::<false>(hidden, &chunk, gap);
                 same(&a_tf, &a, "acceleration without an ego")?;
                 same(&i_tf, &i, "IDM without an ego")?;
                 // Every lane's ego on the ramp, in the gate or not, moving or at rest
                 // (merging, but leading no car): the kernel takes the leaders without the
                 // ego's tests, and the IDM alone where no moving ego is in the gate.
                 let ramp = EgoX4 { s: F::new(ramp_s), v: F::new(ramp_v), main: F::ZERO };
-                cidm_accelerations_road_order::<true>(
-                    ramp, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
-                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a, &mut i,
-                );
-                cidm_accelerations_road_order_tie_free::<true, true>(
-                    ramp, chunk.car_s(), chunk.car_v(), chunk.cooperation(),
-                    chunk.desired_speed(), cfg.idm_negative_gap, &mut a_tf, &mut i_tf,
-                );
+                let (_, [a, i, a_tf, i_tf]) = both_kernels::<true>(ramp, &chunk, gap);
                 same(&a_tf, &a, "acceleration with the egos on the ramp")?;
                 same(&i_tf, &i, "IDM with the egos on the ramp")?;
                 compared += 1;
