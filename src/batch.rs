@@ -322,9 +322,10 @@ impl Chunk {
         // An ego beyond the pre-filter's reach of the main lane (on the ramp below about 40 m)
         // meets no car; in dense random play every lane's ego is there in about half the
         // chunks (the per-car pass cost 30 instructions per env step, now 15).
-        if simd::within_reach_of_main_lane(ey) {
+        let reach = simd::main_lane_reach(ey);
+        if reach.any() {
             for k in 0..n_max {
-                hits[k] = simd::collision_candidates(ex, ey, self.car_s[k]);
+                hits[k] = simd::collision_candidates(ex, reach, self.car_s[k]);
                 any |= hits[k];
             }
         }

@@ -271,23 +271,24 @@ struct MergingX4 {
     /// the ego's time to merge
     ttm_b: F,
     ttm_b_inf: F,
-    /// lanes in the gate where ttm_b is not +inf: elsewhere no car yields
-    yielding_possible: F,
 }
 
 impl MergingX4 {
     #[inline(always)]
     fn new(ego: EgoX4) -> Self {
         let ttm_b = (sp(CIDM_MERGE_LANE_LENGTH) - ego.s) / ego.v;
-        let gate = ego.main.simd_eq(sp(0.0)) & ego.s.simd_ge(sp(MERGE_GATE));
-        let ttm_b_inf = ttm_b.simd_eq(sp(f64::INFINITY));
         MergingX4 {
             ego,
-            gate,
+            gate: ego.main.simd_eq(sp(0.0)) & ego.s.simd_ge(sp(MERGE_GATE)),
             ttm_b,
-            ttm_b_inf,
-            yielding_possible: gate & !ttm_b_inf,
+            ttm_b_inf: ttm_b.simd_eq(sp(f64::INFINITY)),
         }
+    }
+
+    /// Lanes in the gate where ttm_b is not +inf: elsewhere no car yields.
+    #[inline(always)]
+    fn yielding_possible(&self) -> F {
+        self.gate & !self.ttm_b_inf
     }
 }
 
@@ -341,7 +342,7 @@ fn idm_pass_with<const IDM: bool>(
     let n = s.len();
     // An ego at rest on the ramp (ttm_b = +inf) is ignored by every car (spec 5.3 step 3), and
     // in random play it often waits there: such lanes need no yielding tests either.
-    if !m.yielding_possible.any() {
+    if !m.yielding_possible().any() {
         each_slot!(n, |k| {
             let (lead_v, gap) = leader(k);
             let a_idm = idm_acceleration(v[k], lead_v, gap, desired_speed[k], negative_gap);
@@ -589,14 +590,20 @@ pub fn road_order_check(s: &[F]) -> (u32, u32) {
         falls += (present & d.simd_lt(sp(0.0))) & sp(1.0);
         close |= present & d.abs().simd_le(sp(1e-9));
     }
-    let several = match s.get(1) {
-        Some(second) => second.simd_lt(inf),
-        None => sp(0.0),
-    };
     (
-        (several & falls.simd_ne(sp(1.0))).to_bitmask(),
+        (several_cars(s) & falls.simd_ne(sp(1.0))).to_bitmask(),
         close.to_bitmask(),
     )
+}
+
+/// Lanes with two or more cars in `s` (cars fill a lane's first slots): only their road order
+/// can be broken.
+#[inline(always)]
+fn several_cars(s: &[F]) -> F {
+    match s.get(1) {
+        Some(second) => second.simd_lt(sp(f64::INFINITY)),
+        None => sp(0.0),
+    }
 }
 
 /// Twin of `scenario::kinematics`.
@@ -669,10 +676,7 @@ pub fn propagate_and_check(
     }
     pair(s[n - 1], slot_ahead(s, s, n - 1));
     let in_order = I::new(lane_cars.map(|c| 1 + n as i64 - i64::from(c)));
-    let several: I = wide::bytemuck::cast(match s.get(1) {
-        Some(second) => second.simd_lt(sp(f64::INFINITY)),
-        None => sp(0.0),
-    });
+    let several: I = wide::bytemuck::cast(several_cars(s));
     (
         (several & !falls.simd_eq(in_order)).to_bitmask(),
         close.to_bitmask(),
@@ -702,28 +706,27 @@ pub fn ego_x(main: F, s: F) -> (F, F) {
     )
 }
 
+/// Lanes whose ego, at global y `ey`, is within the collision pre-filter's reach of the main
+/// lane (y = 0): |dy| within `collision::PREFILTER_DX` for every main-lane car. Where no lane
+/// is, `collision_candidates` finds no car and need not run.
+#[inline(always)]
+pub fn main_lane_reach(ey: F) -> F {
+    (sp(0.0) - ey)
+        .abs()
+        .simd_le(sp(crate::collision::PREFILTER_DX))
+}
+
 /// Bitmask (bit = lane) of the scenarios where car `s_car` passes the collision pre-filter
-/// against the ego at global (ex, ey): |dx| and |dy| within `collision::PREFILTER_DX`, which
+/// against the ego at global x `ex` in the lanes `reach` (`main_lane_reach`, the |dy| half of
+/// the test, the same for every car): |dx| and |dy| within `collision::PREFILTER_DX`, which
 /// the broad phase implies (see there). The exact broad phase and the narrow phase then run
 /// scalar in `collision::vehicles_collide` on those lanes only, so collisions are the scalar
 /// engine's. The square root of the broad phase itself was 17 % of the batch step's
 /// kinematics-and-collision pass (`vsqrtpd` on every car of every lane).
 #[inline(always)]
-pub fn collision_candidates(ex: F, ey: F, s_car: F) -> u32 {
+pub fn collision_candidates(ex: F, reach: F, s_car: F) -> u32 {
     let dx = (s_car - sp(MAIN_LANE_LENGTH)) - ex;
-    let dy = sp(0.0) - ey;
-    let r = sp(crate::collision::PREFILTER_DX);
-    (dx.abs().simd_le(r) & dy.abs().simd_le(r)).to_bitmask()
-}
-
-/// Whether some lane's ego, at global y `ey`, is within the collision pre-filter's reach of
-/// the main lane (y = 0): where none is, `collision_candidates` finds no car.
-#[inline(always)]
-pub fn within_reach_of_main_lane(ey: F) -> bool {
-    (sp(0.0) - ey)
-        .abs()
-        .simd_le(sp(crate::collision::PREFILTER_DX))
-        .any()
+    (dx.abs().simd_le(sp(crate::collision::PREFILTER_DX)) & reach).to_bitmask()
 }
 
 /// Twin of `observation::features_raw`: the raw 15 features of 4 scenarios, one row per slot.
