@@ -351,8 +351,13 @@ impl Chunk {
         cfg: &ScenarioConfig,
         n_max: usize,
     ) -> (LaneOutcomes, u32) {
-        let mut lane_actions = [KEEP; LANES];
-        lane_actions[..actions.len()].copy_from_slice(actions);
+        // A full chunk's actions as one 4-byte load; copied into a padded array, they were a
+        // call to `memcpy` per chunk step (4 instructions per env step).
+        let lane_actions: [u8; LANES] = actions.try_into().unwrap_or_else(|_| {
+            let mut padded = [KEEP; LANES];
+            padded[..actions.len()].copy_from_slice(actions);
+            padded
+        });
         self.ego_a = simd::action_map(self.ego_a, lane_actions);
         let (ds, v_new) = simd::kinematics(self.ego_v, self.ego_a);
         let broken = self.move_cars(acc, n_max);

@@ -247,6 +247,27 @@ impl Scenario {
         }
     }
 
+    /// Make this scenario `empty()` in place: assigned whole, the empty scenario was built
+    /// aside and copied over (`memset` and `memcpy`, 3 instructions per env step of the
+    /// batch engine's resets).
+    #[inline]
+    fn clear(&mut self) {
+        self.ego = Ego {
+            lane: Lane::Merge,
+            s: 0.0,
+            v: 0.0,
+            a: 0.0,
+        };
+        self.n_cars = 0;
+        self.car_s = [0.0; MAX_CARS];
+        self.car_v = [0.0; MAX_CARS];
+        self.car_a = [0.0; MAX_CARS];
+        self.cooperation = [0.0; MAX_CARS];
+        self.desired_speed = [0.0; MAX_CARS];
+        self.t = 0;
+        self.order = IDENTITY;
+    }
+
     /// The cars' indices sorted by (s, index).
     #[inline]
     pub fn order(&self) -> [u8; MAX_CARS] {
@@ -333,12 +354,25 @@ impl Scenario {
         cfg: &ScenarioConfig,
         stream: &mut crate::rng::Rng,
     ) -> (Self, u32) {
+        let mut sc = Scenario::empty();
+        let burn_in = Self::sample_before_burn_in_into(cfg, stream, &mut sc);
+        (sc, burn_in)
+    }
+
+    /// `sample_before_burn_in` into `sc` (whatever it held), returning the burn-in's number of
+    /// steps. The batch engine's resets sample into one scratch scenario: returned by value,
+    /// the scenario was copied twice on its way out (`memcpy`, 5 instructions per env step).
+    pub fn sample_before_burn_in_into(
+        cfg: &ScenarioConfig,
+        stream: &mut crate::rng::Rng,
+        sc: &mut Scenario,
+    ) -> u32 {
         const _: () = assert!(crate::cidm::MERGE_GATE > 0.0);
         // Drawn from a local copy, written back at the end: behind the `&mut`, the stream's
         // state went to memory and back at every draw.
         let mut local = stream.clone();
         let rng = &mut local;
-        let mut sc = Scenario::empty();
+        sc.clear();
         let n = rng.random_range(cfg.min_cars..=cfg.max_cars);
         // n distinct slots of LinRange(0, 150, max_cars): a partial Fisher-Yates shuffle.
         let slots = cfg.max_cars;
@@ -417,7 +451,7 @@ impl Scenario {
         };
         sc.t = 0;
         *stream = local;
-        (sc, burn_in)
+        burn_in
     }
 
     /// How the main-lane drivers see the ego.
@@ -558,6 +592,19 @@ impl Scenario {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// `clear` must leave every field as `empty` has it (the sampler relies on it for the
+    /// entries past its cars). Compared through `Debug`, which prints every field.
+    #[test]
+    fn clear_gives_the_empty_scenario() {
+        let cfg = ScenarioConfig::default();
+        let mut rng = crate::rng::Rng::seed_from_u64(7);
+        let mut sc = Scenario::sample(&cfg, &mut rng);
+        sc.ego.lane = Lane::Main;
+        sc.t = 17;
+        sc.clear();
+        assert_eq!(format!("{sc:?}"), format!("{:?}", Scenario::empty()));
+    }
 
     /// The sampler reads the road order off the slots; it must be the order `refresh` sorts.
     #[test]

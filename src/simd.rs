@@ -617,14 +617,19 @@ pub fn kinematics(v: F, a: F) -> (F, F) {
 }
 
 /// Move, clamp and wrap cars `0..n` with accelerations `acc`; absent cars stay at +inf.
+///
+/// The scalar engine's `wrap(advance_main(s, ds))` without its end clamp: a car clamped to
+/// ROAD_END (150 m) is at or past WRAP_S (148 m) and wraps to 0 either way, a car below the
+/// clamp keeps its x, and NaN passes both tests unchanged, so the clamp never shows in the
+/// result (`propagate_cars_is_the_scalar_move_at_the_edges`). Two instructions per slot.
 #[inline]
 pub fn propagate_cars(s: &mut [F], v: &mut [F], a: &mut [F], acc: &[F]) {
+    const _: () = assert!(WRAP_S <= ROAD_END);
     let inf = sp(f64::INFINITY);
     for k in 0..s.len() {
         let present = s[k].simd_lt(inf);
         let (ds, v_new) = kinematics(v[k], acc[k]);
         let x = s[k] + ds;
-        let x = x.simd_gt(sp(ROAD_END)).select(sp(ROAD_END), x);
         let x = !x.simd_ge(sp(WRAP_S)) & x;
         s[k] = present.select(x, inf);
         v[k] = present & v_new;
@@ -971,6 +976,42 @@ mod tests {
                     want_v.to_bits(),
                     "v of {v:e}, {a:e}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn propagate_cars_is_the_scalar_move_at_the_edges() {
+        let below = |x: f64| f64::from_bits(x.to_bits() - 1);
+        let above = |x: f64| f64::from_bits(x.to_bits() + 1);
+        let positions = [
+            0.0,
+            -0.0,
+            100.0,
+            below(WRAP_S),
+            WRAP_S,
+            above(WRAP_S),
+            below(ROAD_END),
+            ROAD_END,
+            above(ROAD_END),
+            1e300,
+            f64::NAN,
+        ];
+        let steps = [0.0, -0.0, 1e-12, 0.5, 2.0, 5e-324, f64::INFINITY, f64::NAN];
+        for s in positions {
+            for ds in steps {
+                // At a = 0 the move is v * dt = ds (dt = 0.5 s), so the moves reach the edges.
+                let (v, acc) = (2.0 * ds, 0.0);
+                let (want_ds, want_v) = crate::scenario::kinematics(v, acc);
+                let want_s = crate::scenario::wrap(crate::scenario::advance_main(s, want_ds));
+                let (mut sv, mut vv, mut av) = ([sp(s)], [sp(v)], [sp(0.0)]);
+                propagate_cars(&mut sv, &mut vv, &mut av, &[sp(acc)]);
+                let present = s < f64::INFINITY;
+                let want_s = if present { want_s } else { f64::INFINITY };
+                let got = sv[0].to_array()[0];
+                assert_eq!(got.to_bits(), want_s.to_bits(), "s = {s:e}, v = {v:e}");
+                let want_v = if present { want_v } else { 0.0 };
+                assert_eq!(vv[0].to_array()[0].to_bits(), want_v.to_bits());
             }
         }
     }

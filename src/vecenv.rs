@@ -385,20 +385,21 @@ impl Book {
 
     /// A new episode from this env's stream.
     fn fresh(&mut self, cfg: &ScenarioConfig) -> Scenario {
-        let (mut sc, steps) = self.fresh_before_burn_in(cfg);
+        let mut sc = Scenario::empty();
+        let steps = self.fresh_before_burn_in_into(cfg, &mut sc);
         sc.burn_in(steps, cfg);
         sc
     }
 
-    /// `fresh` up to the burn-in: the episode's state before it and its number of steps
-    /// (`Scenario::sample_before_burn_in`).
-    fn fresh_before_burn_in(&mut self, cfg: &ScenarioConfig) -> (Scenario, u32) {
+    /// `fresh` up to the burn-in, into `sc`: the episode's state before it, and its number of
+    /// steps returned (`Scenario::sample_before_burn_in_into`).
+    fn fresh_before_burn_in_into(&mut self, cfg: &ScenarioConfig, sc: &mut Scenario) -> u32 {
         self.ret = 0.0;
         self.done = false;
         if let Some(b) = &mut self.belief {
             b.reset();
         }
-        Scenario::sample_before_burn_in(cfg, &mut self.rng)
+        Scenario::sample_before_burn_in_into(cfg, &mut self.rng, sc)
     }
 
     /// Write the observation of `sc` (with the belief encoded, if any) into `row`.
@@ -436,6 +437,8 @@ struct FreshEpisodes {
     to: [(usize, usize); LANES],
     /// bitmask of the lanes of `burning` holding an episode in burn-in
     busy: u32,
+    /// scratch: the episode being sampled, before it is written into its lane
+    sampled: Scenario,
 }
 
 impl FreshEpisodes {
@@ -447,6 +450,7 @@ impl FreshEpisodes {
             left: [0; LANES],
             to: [(0, 0); LANES],
             busy: 0,
+            sampled: Scenario::empty(),
         }
     }
 
@@ -465,8 +469,8 @@ impl FreshEpisodes {
             self.run(units, v, cfg, n_max, false);
         }
         let lane = (!self.busy).trailing_zeros() as usize;
-        let (sc, steps) = units[to.0].books[to.1].fresh_before_burn_in(cfg);
-        self.burning.write_lane(lane, &sc);
+        let steps = units[to.0].books[to.1].fresh_before_burn_in_into(cfg, &mut self.sampled);
+        self.burning.write_lane(lane, &self.sampled);
         self.left[lane] = steps;
         self.to[lane] = to;
         self.busy |= 1 << lane;
