@@ -229,10 +229,20 @@ impl Chunk {
     /// (`Scenario::burn_in`); the lanes are independent, so a lane may join or leave between
     /// steps.
     pub fn burn_in_step(&mut self, cfg: &ScenarioConfig, n_max: usize) {
+        self.burn_in_step_with(cfg, n_max, &mut [F::ZERO; MAX_CARS]);
+    }
+
+    /// `burn_in_step` with the caller's scratch for the accelerations (what it holds does not
+    /// matter): a caller that steps many chunks zeroes one buffer, not one per chunk step.
+    pub fn burn_in_step_with(
+        &mut self,
+        cfg: &ScenarioConfig,
+        n_max: usize,
+        acc: &mut [F; MAX_CARS],
+    ) {
         let n_max = self.live_slots(n_max);
-        let mut acc = [F::ZERO; MAX_CARS];
-        self.accelerations_with::<false, false>(cfg, n_max, &mut acc, &mut []);
-        let broken = self.move_cars(&acc, n_max);
+        self.accelerations_with::<false, false>(cfg, n_max, acc, &mut []);
+        let broken = self.move_cars(acc, n_max);
         self.sort_lanes(broken);
     }
 
@@ -321,10 +331,22 @@ impl Chunk {
         cfg: &ScenarioConfig,
         n_max: usize,
     ) -> LaneOutcomes {
+        self.step_lanes_with(actions, cfg, n_max, &mut [F::ZERO; MAX_CARS])
+    }
+
+    /// `step_lanes` with the caller's scratch for the accelerations (what it holds does not
+    /// matter: slots `0..n_max` are written before they are read). Zeroed per chunk step, a
+    /// buffer of its own was 16 stores (4 instructions per env step).
+    pub fn step_lanes_with(
+        &mut self,
+        actions: &[u8],
+        cfg: &ScenarioConfig,
+        n_max: usize,
+        acc: &mut [F; MAX_CARS],
+    ) -> LaneOutcomes {
         let n_max = self.live_slots(n_max);
-        let mut acc = [F::ZERO; MAX_CARS];
-        self.accelerations_into(cfg, n_max, &mut acc);
-        let (outcomes, broken) = self.advance(actions, &acc, cfg, n_max);
+        self.accelerations_into(cfg, n_max, acc);
+        let (outcomes, broken) = self.advance(actions, acc, cfg, n_max);
         self.sort_lanes(broken);
         outcomes
     }
@@ -687,5 +709,36 @@ mod tests {
         }
         // Debug shows every field, the sign of zero and infinities included.
         assert_eq!(format!("{:?}", Chunk::default()), format!("{written:?}"));
+    }
+
+    /// The scratch of `step_lanes_with` and `burn_in_step_with` may hold anything (the env
+    /// passes one buffer from chunk to chunk): a scratch of NaNs gives the zeroed one's bits.
+    #[test]
+    fn the_steps_ignore_what_their_scratch_holds() {
+        use rand::SeedableRng;
+        let cfg = ScenarioConfig::default();
+        let mut rng = crate::rng::Rng::seed_from_u64(3);
+        let mut chunk = Chunk::default();
+        for l in 0..LANES {
+            chunk.write_lane(l, &Scenario::sample(&cfg, &mut rng));
+        }
+        let nan = [F::splat(f64::NAN); MAX_CARS];
+        for step in 0..40u8 {
+            let actions = [1 + step % 7, 1 + (step + 3) % 7, 4, 7];
+            let (mut zeroed, mut dirty) = (chunk, chunk);
+            let want = zeroed.step_lanes_with(&actions, &cfg, MAX_CARS, &mut [F::ZERO; MAX_CARS]);
+            let got = dirty.step_lanes_with(&actions, &cfg, MAX_CARS, &mut nan.clone());
+            assert_eq!(got, want);
+            assert_eq!(format!("{dirty:?}"), format!("{zeroed:?}"), "step {step}");
+            let (mut zeroed, mut dirty) = (chunk, chunk);
+            zeroed.burn_in_step_with(&cfg, MAX_CARS, &mut [F::ZERO; MAX_CARS]);
+            dirty.burn_in_step_with(&cfg, MAX_CARS, &mut nan.clone());
+            assert_eq!(
+                format!("{dirty:?}"),
+                format!("{zeroed:?}"),
+                "burn-in {step}"
+            );
+            chunk = zeroed;
+        }
     }
 }

@@ -6,12 +6,12 @@
 
 use crate::batch::{Chunk, LaneOutcomes};
 use crate::belief::Belief;
-use crate::config::{ConfigError, ScenarioConfig};
+use crate::config::{ConfigError, ScenarioConfig, MAX_CARS};
 use crate::observation::OBS_DIM;
 use crate::par::Par;
 use crate::rng::{stream, Domain, Rng};
 use crate::scenario::{Scenario, StepOutcome};
-use crate::simd::LANES;
+use crate::simd::{F, LANES};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -189,6 +189,28 @@ impl<'a> OutView<'a> {
 
     fn obs_row(&mut self, l: usize) -> &mut [f32] {
         &mut self.obs[l * OBS_DIM..(l + 1) * OBS_DIM]
+    }
+
+    /// The view with every column sliced again to its env count, where the compiler sees it:
+    /// a run's leaf then knows the columns' lengths equal, and one test of a chunk's rows
+    /// stands for the eleven bounds checks of its columns (5 instructions per env step).
+    #[inline(always)]
+    fn even(self) -> Self {
+        let n = self.len();
+        OutView {
+            actions: &self.actions[..n],
+            obs: &mut self.obs[..n * OBS_DIM],
+            reward: &mut self.reward[..n],
+            terminated: &mut self.terminated[..n],
+            truncated: &mut self.truncated[..n],
+            collision: &mut self.collision[..n],
+            goal: &mut self.goal[..n],
+            timeout: &mut self.timeout[..n],
+            episode_length: &mut self.episode_length[..n],
+            episode_return: &mut self.episode_return[..n],
+            final_obs: &mut self.final_obs[..n * OBS_DIM],
+            has_final_obs: &mut self.has_final_obs[..n],
+        }
     }
 
     /// Columns of a freshly reset env.
@@ -439,6 +461,8 @@ struct FreshEpisodes {
     busy: u32,
     /// scratch: the episode being sampled, before it is written into its lane
     sampled: Scenario,
+    /// scratch: the burn-in's accelerations
+    acc: [F; MAX_CARS],
 }
 
 impl FreshEpisodes {
@@ -451,6 +475,7 @@ impl FreshEpisodes {
             to: [(0, 0); LANES],
             busy: 0,
             sampled: Scenario::empty(),
+            acc: [F::ZERO; MAX_CARS],
         }
     }
 
@@ -501,7 +526,7 @@ impl FreshEpisodes {
         drain: bool,
     ) {
         while self.busy != 0 {
-            self.burning.burn_in_step(cfg, n_max);
+            self.burning.burn_in_step_with(cfg, n_max, &mut self.acc);
             let mut ended = 0;
             for l in (0..LANES).filter(|&l| self.busy >> l & 1 != 0) {
                 self.left[l] -= 1;
@@ -946,17 +971,19 @@ impl VecEnv {
                     slot.book.observe(&slot.sc, &cfg, v.obs_row(k));
                 }
             },
-            |units, mut v| {
+            |units, v| {
+                let mut v = v.even();
                 // Episodes that end here start again after the loop, their burn-ins four at a
                 // time in one SIMD chunk, whichever chunks they come from.
                 let mut fresh = FreshEpisodes::new();
+                let mut acc = [F::ZERO; MAX_CARS];
                 for u in 0..units.len() {
                     let base = u * LANES;
                     let m = LANES.min(v.len() - base);
                     let bc = &mut units[u];
                     let actions = &v.actions[base..base + m];
                     let pre_step = belief.then_some(bc.chunk);
-                    let outcomes = bc.chunk.step_lanes(actions, &cfg, n_max);
+                    let outcomes = bc.chunk.step_lanes_with(actions, &cfg, n_max, &mut acc);
                     let obs = &mut v.obs[base * OBS_DIM..(base + m) * OBS_DIM];
                     if let (Some(pre), Some(bcfg)) = (&pre_step, &cfg.belief) {
                         let roles = bc.chunk.observe_with_roles(oc, n_max, obs);
