@@ -593,8 +593,16 @@ const MAX_RUNS: usize = 64;
 /// Run `leaf` over runs of at most `grain` units (one env each for the scalar engine, one chunk
 /// of 4 for the batch engine, `per` envs of `view` each) with their slice of the outputs: on
 /// the calling thread alone without `helpers` or with one run's worth of units, else on the
-/// calling thread and the helpers' threads together, each taking the next run until none is
-/// left. Each env's results are its own whichever thread steps it.
+/// calling thread and the helpers' threads together. Each env's results are its own whichever
+/// thread steps it.
+///
+/// Thread j of the T (the caller is 0, helper worker w is 1 + w) first takes runs j, j + T,
+/// j + 2T, ..., the same runs at every step, and then any run no thread has started: the envs
+/// stay with one core while no thread lags. On the project's VM the two vCPUs share no cache
+/// (a cache line takes about 470 ns there and back between them, `docs/benchmarks.md`), so an
+/// env stepped by the other core than in the last step had its 1 kB of state pulled across:
+/// with runs handed out first come, first served, 4096 envs in eight runs ran at 8.3 M
+/// env-steps/s on two threads, in two runs, one per thread, at 10.4 M.
 ///
 /// The calling thread works instead of waiting: handed to `ThreadPool::install`, a step put it
 /// to sleep on a condition variable until the pool's last task ended, and waking it took about
@@ -630,24 +638,27 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
         n_runs += 1;
     }
     let runs = &runs[..n_runs];
-    let next = AtomicUsize::new(0);
+    let threads = pool.current_num_threads() + 1;
     let finished = AtomicUsize::new(0);
-    let work = || {
-        while let Some(run) = runs.get(next.fetch_add(1, Ordering::Relaxed)) {
+    // Each run is taken once, by whichever thread locks it first.
+    let step = |i: usize| {
+        let taken = runs[i].lock().map(|mut r| r.take()).unwrap_or(None);
+        if let Some((u, v)) = taken {
             // Counted even when `leaf` panics, so that the calling thread stops spinning and
             // the scope passes the panic on.
             let _done = Finished(&finished);
-            let taken = run.lock().map(|mut r| r.take()).unwrap_or(None);
-            if let Some((u, v)) = taken {
-                leaf(u, v);
-            }
+            leaf(u, v);
         }
     };
+    let work = |j: usize| {
+        (j..n_runs).step_by(threads).for_each(step);
+        (0..n_runs).for_each(step);
+    };
     pool.in_place_scope(|scope| {
-        for _ in 0..pool.current_num_threads() {
-            scope.spawn(|_| work());
+        for _ in 1..threads {
+            scope.spawn(|_| work(1 + rayon::current_thread_index().unwrap_or(0)));
         }
-        work();
+        work(0);
         // Spin for about the length of a run, then yield: with more threads than cores the
         // helper being waited for may need this thread's core.
         let mut spins = 0u32;
@@ -785,6 +796,9 @@ impl VecEnv {
         GB: Fn(&mut [BatchChunk], OutView<'_>) + Sync,
     {
         // A task is at least ~100 µs of work: waking the pool for less costs more than it saves.
+        // Each thread takes one share of the envs, the same at every step (`run_pooled`): runs
+        // of a quarter share, handed out first come, first served, moved the envs between the
+        // cores, and each run ended with a drain of its burn-in chunk.
         const MIN_SLOTS_PER_TASK: usize = 256;
         const MIN_CHUNKS_PER_TASK: usize = 32;
         let threads = self.par.n_threads();
@@ -797,12 +811,12 @@ impl VecEnv {
                         gs(u, &mut v, k);
                     }
                 };
-                let grain = (slots.len() / (threads * 4)).max(MIN_SLOTS_PER_TASK);
+                let grain = slots.len().div_ceil(threads).max(MIN_SLOTS_PER_TASK);
                 run_pooled(self.pool.as_ref(), slots, 1, view, grain, &leaf);
             }
             State::Batch(chunks) => {
                 // A run of chunks per call: env k of chunk u is row u * LANES + k of the view.
-                let grain = (chunks.len() / (threads * 4)).max(MIN_CHUNKS_PER_TASK);
+                let grain = chunks.len().div_ceil(threads).max(MIN_CHUNKS_PER_TASK);
                 run_pooled(self.pool.as_ref(), chunks, LANES, view, grain, &gb);
             }
         }
