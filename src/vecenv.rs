@@ -599,7 +599,7 @@ const MAX_RUNS: usize = 64;
 /// Thread j of the T (the caller is 0, helper worker w is 1 + w) first takes runs j, j + T,
 /// j + 2T, ..., the same runs at every step, and then any run no thread has started: the envs
 /// stay with one core while no thread lags. On the project's VM the two vCPUs share no cache
-/// (a cache line takes about 470 ns there and back between them, `docs/benchmarks.md`), so an
+/// (a cache line takes 85-490 ns there and back between them, `scripts/core_probe.rs`), so an
 /// env stepped by the other core than in the last step had its 1 kB of state pulled across:
 /// with runs handed out first come, first served, 4096 envs in eight runs ran at 8.3 M
 /// env-steps/s on two threads, in two runs, one per thread, at 10.4 M.
