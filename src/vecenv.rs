@@ -194,6 +194,8 @@ impl<'a> OutView<'a> {
     /// The view with every column sliced again to its env count, where the compiler sees it:
     /// a run's leaf then knows the columns' lengths equal, and one test of a chunk's rows
     /// stands for the eleven bounds checks of its columns (5 instructions per env step).
+    /// `self.split_at(n).0` would say the same in one line, but the compiler then keeps the
+    /// checks (969.7 instructions per env step against 964.6, `scripts/instructions.sh`).
     #[inline(always)]
     fn even(self) -> Self {
         let n = self.len();
