@@ -7,7 +7,7 @@
 //! scenario stream, the random-action stream of baseline policies). There is no global RNG and
 //! no clock seeding anywhere in coopmerge.
 
-use rand::SeedableRng;
+use rand::{Rng as _, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// The RNG type of every stream.
@@ -43,10 +43,68 @@ pub fn stream(seed: u64, index: u64, domain: Domain) -> Rng {
     Rng::seed_from_u64(stream_seed(seed, index, domain))
 }
 
+/// `rng.random_range(low..high)` for `usize` bounds below 2³², drawn exactly as rand draws it
+/// (Canon's method on `u32`: the high word of one draw times the range, and a second draw only
+/// when the low word falls in the biased tail; pinned by
+/// `index_in_draws_what_rands_random_range_draws`), but always inlined: the scenario sampler's
+/// shuffle takes one per car, and rand's out-of-line call, with the stream's state spilled to
+/// memory around it, cost about 44 instructions a draw.
+#[inline(always)]
+pub fn index_in(rng: &mut Rng, low: usize, high: usize) -> usize {
+    debug_assert!(low < high && high <= u32::MAX as usize, "{low}..{high}");
+    let range = (high - low) as u32;
+    let wide = u64::from(rng.next_u32()) * u64::from(range);
+    let (mut result, lo) = ((wide >> 32) as u32, wide as u32);
+    if lo > range.wrapping_neg() {
+        let next_hi = ((u64::from(rng.next_u32()) * u64::from(range)) >> 32) as u32;
+        result += u32::from(lo.checked_add(next_hi).is_none());
+    }
+    low + result as usize
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::RngExt;
+
+    #[test]
+    fn index_in_draws_what_rands_random_range_draws() {
+        // Small ranges (the sampler's shuffle), and ranges near 2³², where the second draw of
+        // the biased tail is common.
+        let big = u32::MAX as usize;
+        let ranges = [
+            (0, 1),
+            (0, 2),
+            (3, 14),
+            (13, 14),
+            (0, 14),
+            (5, 100),
+            (0, big),
+            (7, big),
+        ]
+        .into_iter()
+        .chain([
+            (big / 2, big),
+            (0, big / 3 * 2 + 1),
+            (1, 1 << 31),
+            (0, (1 << 31) + 1),
+        ]);
+        for (low, high) in ranges {
+            for seed in 0..64 {
+                let mut ours = stream(seed, 3, Domain::Scenario);
+                let mut rands = ours.clone();
+                for draw in 0..200 {
+                    let want = rands.random_range(low..high);
+                    assert_eq!(
+                        index_in(&mut ours, low, high),
+                        want,
+                        "{low}..{high} #{draw}"
+                    );
+                }
+                assert_eq!(ours, rands, "{low}..{high}: the streams moved apart");
+            }
+        }
+    }
 
     #[test]
     fn streams_are_distinct_across_seed_index_and_domain() {

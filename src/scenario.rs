@@ -381,7 +381,7 @@ impl Scenario {
             *x = k;
         }
         for k in 0..n {
-            let j = rng.random_range(k..slots);
+            let j = crate::rng::index_in(rng, k, slots);
             idx.swap(k, j);
         }
         let speed =
