@@ -50,7 +50,7 @@ pub fn stream(seed: u64, index: u64, domain: Domain) -> Rng {
 /// shuffle takes one per car, and rand's out-of-line call, with the stream's state spilled to
 /// memory around it, cost about 44 instructions a draw.
 #[inline(always)]
-pub fn index_in(rng: &mut Rng, low: usize, high: usize) -> usize {
+pub(crate) fn index_in(rng: &mut Rng, low: usize, high: usize) -> usize {
     debug_assert!(low < high && high <= u32::MAX as usize, "{low}..{high}");
     let range = (high - low) as u32;
     let wide = u64::from(rng.next_u32()) * u64::from(range);
@@ -81,14 +81,11 @@ mod tests {
             (5, 100),
             (0, big),
             (7, big),
-        ]
-        .into_iter()
-        .chain([
             (big / 2, big),
             (0, big / 3 * 2 + 1),
             (1, 1 << 31),
             (0, (1 << 31) + 1),
-        ]);
+        ];
         for (low, high) in ranges {
             for seed in 0..64 {
                 let mut ours = stream(seed, 3, Domain::Scenario);
