@@ -12,8 +12,9 @@ use crate::par::Par;
 use crate::rng::{stream, Domain, Rng};
 use crate::scenario::{Scenario, StepOutcome};
 use crate::simd::{F, LANES};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 /// What happens after an episode ends (Gymnasium's names).
 #[derive(
@@ -592,11 +593,15 @@ type Run<'a, U> = (&'a mut [U], OutView<'a>);
 /// Most runs `run_pooled` splits a step into.
 const MAX_RUNS: usize = 64;
 
-/// Run `leaf` over runs of at most `grain` units (one env each for the scalar engine, one chunk
-/// of 4 for the batch engine, `per` envs of `view` each) with their slice of the outputs: on
-/// the calling thread alone without `helpers` or with one run's worth of units, else on the
-/// calling thread and the helpers' threads together. Each env's results are its own whichever
-/// thread steps it.
+/// How long each run of a step took, ns (`run_pooled`).
+type RunTimes = [u64; MAX_RUNS];
+
+/// Run `leaf` over consecutive runs of `sizes[r]` units each (one env each for the scalar
+/// engine, one chunk of 4 for the batch engine, `per` envs of `view` each; past `MAX_RUNS`
+/// runs the last takes the rest) with their slice of the outputs: on the calling thread alone
+/// without `helpers` or with a single run, else on the calling thread and the helpers' threads
+/// together. Each env's results are its own whichever thread steps it. Returns how long each
+/// run took when they ran on several threads, `None` on one.
 ///
 /// Thread j of the T (the caller is 0, helper worker w is 1 + w) first takes runs j, j + T,
 /// j + 2T, ..., the same runs at every step, and then any run no thread has started: the envs
@@ -615,12 +620,15 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
     units: &mut [U],
     per: usize,
     view: OutView<'_>,
-    grain: usize,
+    sizes: &[usize],
     leaf: &L,
-) {
+) -> Option<RunTimes> {
     let pool = match helpers {
-        Some(pool) if units.len() > grain => pool,
-        _ => return leaf(units, view),
+        Some(pool) if sizes.len() > 1 => pool,
+        _ => {
+            leaf(units, view);
+            return None;
+        }
     };
     // The runs, split off in order; the last one takes what is left past MAX_RUNS - 1.
     let mut runs: [Mutex<Option<Run<'_, U>>>; MAX_RUNS] = std::array::from_fn(|_| Mutex::new(None));
@@ -630,7 +638,9 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
         let take = if n_runs + 1 == MAX_RUNS {
             units.len()
         } else {
-            grain.min(units.len())
+            sizes
+                .get(n_runs)
+                .map_or(units.len(), |&n| n.min(units.len()))
         };
         let (u, rest) = units.split_at_mut(take);
         let cut = (take * per).min(view.len());
@@ -642,6 +652,7 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
     let runs = &runs[..n_runs];
     let threads = pool.current_num_threads() + 1;
     let finished = AtomicUsize::new(0);
+    let took: [AtomicU64; MAX_RUNS] = std::array::from_fn(|_| AtomicU64::new(0));
     // Each run is taken once, by whichever thread locks it first.
     let step = |i: usize| {
         let taken = runs[i].lock().map(|mut r| r.take()).unwrap_or(None);
@@ -649,7 +660,9 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
             // Counted even when `leaf` panics, so that the calling thread stops spinning and
             // the scope passes the panic on.
             let _done = Finished(&finished);
+            let start = Instant::now();
             leaf(u, v);
+            took[i].store(start.elapsed().as_nanos() as u64, Ordering::Relaxed);
         }
     };
     let work = |j: usize| {
@@ -673,6 +686,114 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
             }
         }
     });
+    Some(took.map(|t| t.into_inner()))
+}
+
+/// How a step's units are split among its threads: one run per thread, each thread's share
+/// moved towards its measured speed. The two vCPUs of the project's VM seldom run at one
+/// speed for long (alone, `cpu_probe` gave 32-45 G lane-ops/s on one and 33 G on the other in
+/// the same minutes), and with even shares a two-thread step ended when the slower thread
+/// did: each thread waited for 6.8 % of the parallel part of a step of 4096 envs and 10.6 %
+/// at 16384 (means of ten runs), against 3.9 % and 3.2 % with these shares. Which thread steps
+/// an env never changes its results, so the split may follow the clock; it moves a share's
+/// edge by a few chunks a step, and the envs away from the edges stay with their core.
+#[derive(Debug, Clone)]
+struct Balance {
+    /// each thread's fraction of the units, summing to 1
+    share: Vec<f64>,
+}
+
+impl Balance {
+    /// Weight of the latest step's speeds in the shares: it smooths one step's noise (its
+    /// resets are random) and a preempted thread's outlier.
+    const RATE: f64 = 0.25;
+
+    fn new(threads: usize) -> Self {
+        let t = threads.clamp(1, MAX_RUNS);
+        Balance {
+            share: vec![1.0 / t as f64; t],
+        }
+    }
+
+    /// The run sizes for `n_units` units into `out`, and how many runs: one per thread, or a
+    /// single run for no more than `min_run` units. No run is smaller than `min_run` or, with
+    /// fewer units than that per thread, an even share.
+    fn sizes(&self, n_units: usize, min_run: usize, out: &mut [usize; MAX_RUNS]) -> usize {
+        let t = self.share.len();
+        if t == 1 || n_units <= min_run {
+            out[0] = n_units;
+            return 1;
+        }
+        let min_run = min_run.min(n_units / t).max(1);
+        let (mut cum, mut edge) = (0.0, 0);
+        for (r, share) in self.share.iter().enumerate() {
+            cum += share;
+            let next = if r + 1 == t {
+                n_units
+            } else {
+                // Leave each later run its least.
+                let most = n_units - (t - 1 - r) * min_run;
+                ((cum * n_units as f64).round() as usize).clamp(edge + min_run, most)
+            };
+            out[r] = next - edge;
+            edge = next;
+        }
+        t
+    }
+
+    /// Move the shares towards the speeds that runs of `sizes` took `ns` at (a step of
+    /// another run count, or with an untimed run, leaves them).
+    fn update(&mut self, sizes: &[usize], ns: &RunTimes) {
+        let t = sizes.len();
+        if t != self.share.len() || ns[..t].contains(&0) {
+            return;
+        }
+        let speed = |r: usize| sizes[r] as f64 / ns[r] as f64;
+        let total: f64 = (0..t).map(speed).sum();
+        // A share stays between half and one and a half of the even one, so that one bad
+        // measurement cannot send most envs to the other core.
+        let even = 1.0 / t as f64;
+        for r in 0..t {
+            let target = (speed(r) / total).clamp(0.5 * even, 1.5 * even);
+            self.share[r] += Self::RATE * (target - self.share[r]);
+        }
+        let sum: f64 = self.share.iter().sum();
+        self.share.iter_mut().for_each(|s| *s /= sum);
+    }
+}
+
+/// How busy the threads of the steps that ran on several threads were, summed over those
+/// steps (`VecEnv::thread_times`): a diagnostic of the split, which never changes a result.
+/// A step's runs are timed from when a thread takes each to when it ends; the threads that
+/// finish first wait for the last, and `utilisation` is the share of the threads' time within
+/// those spans spent stepping envs. The start-up of the helpers and the serial parts of a step
+/// are outside it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ThreadTimes {
+    /// steps that ran on more than one thread
+    pub parallel_steps: u64,
+    /// time the threads spent in runs, summed over threads, ns
+    pub busy_ns: u64,
+    /// the longest run of each step times the threads that shared it, summed, ns
+    pub capacity_ns: u64,
+}
+
+impl ThreadTimes {
+    /// Busy time over capacity between `earlier` and these times (1 when no thread waited),
+    /// `None` without a parallel step in between.
+    pub fn utilisation_since(&self, earlier: &ThreadTimes) -> Option<f64> {
+        let capacity = self.capacity_ns - earlier.capacity_ns;
+        (self.parallel_steps > earlier.parallel_steps && capacity > 0)
+            .then(|| (self.busy_ns - earlier.busy_ns) as f64 / capacity as f64)
+    }
+
+    /// Count one step whose `runs` runs took `ns`, on `threads` threads.
+    fn add(&mut self, ns: &RunTimes, runs: usize, threads: usize) {
+        let ns = &ns[..runs.min(MAX_RUNS)];
+        self.parallel_steps += 1;
+        self.busy_ns += ns.iter().sum::<u64>();
+        self.capacity_ns += ns.iter().max().unwrap_or(&0) * threads.min(ns.len()) as u64;
+    }
 }
 
 /// Spins of the calling thread at the end of a step before it yields instead: about 50 µs
@@ -709,6 +830,10 @@ pub struct VecEnv {
     env_steps: u64,
     /// most cars any env can hold now: the largest `max_cars` this env has been configured with
     n_max: usize,
+    /// how busy the threads of its parallel steps were (a diagnostic, never an input)
+    thread_times: ThreadTimes,
+    /// how a step's envs are split among the threads
+    balance: Balance,
 }
 
 impl VecEnv {
@@ -743,15 +868,18 @@ impl VecEnv {
                     .collect(),
             ),
         };
+        let pool = par.helpers();
         Ok(VecEnv {
             n_max: cfg.max_cars,
             cfg,
             n_envs,
             autoreset,
             state,
-            pool: par.helpers(),
+            balance: Balance::new(if pool.is_some() { par.n_threads() } else { 1 }),
+            pool,
             par,
             env_steps: 0,
+            thread_times: ThreadTimes::default(),
         })
     }
 
@@ -790,6 +918,13 @@ impl VecEnv {
         self.env_steps
     }
 
+    /// How busy the threads were in the steps and resets so far that ran on several threads:
+    /// take it before and after a stretch of steps and compare with
+    /// `ThreadTimes::utilisation_since`.
+    pub fn thread_times(&self) -> ThreadTimes {
+        self.thread_times
+    }
+
     /// Run `gs` on every scalar slot (with its env's index in the view it is given) or `gb`
     /// on every batch chunk (with a view of its own 4 envs).
     fn dispatch<GS, GB>(&mut self, view: OutView<'_>, gs: GS, gb: GB)
@@ -798,13 +933,14 @@ impl VecEnv {
         GB: Fn(&mut [BatchChunk], OutView<'_>) + Sync,
     {
         // A task is at least ~100 µs of work: waking the pool for less costs more than it saves.
-        // Each thread takes one share of the envs, the same at every step (`run_pooled`): runs
-        // of a quarter share, handed out first come, first served, moved the envs between the
-        // cores, and each run ended with a drain of its burn-in chunk.
+        // Each thread takes one share of the envs (`run_pooled`), sized to its speed
+        // (`Balance`): runs of a quarter share, handed out first come, first served, moved the
+        // envs between the cores, and each run ended with a drain of its burn-in chunk.
         const MIN_SLOTS_PER_TASK: usize = 256;
         const MIN_CHUNKS_PER_TASK: usize = 32;
-        let threads = self.par.n_threads();
-        match &mut self.state {
+        let mut sizes = [0; MAX_RUNS];
+        let pool = self.pool.as_ref();
+        let (runs, times) = match &mut self.state {
             State::Scalar(slots) => {
                 // One env per unit: index into the run's view rather than splitting twelve
                 // columns per env (that split was 4 % of a scalar step).
@@ -813,14 +949,28 @@ impl VecEnv {
                         gs(u, &mut v, k);
                     }
                 };
-                let grain = slots.len().div_ceil(threads).max(MIN_SLOTS_PER_TASK);
-                run_pooled(self.pool.as_ref(), slots, 1, view, grain, &leaf);
+                let runs = self
+                    .balance
+                    .sizes(slots.len(), MIN_SLOTS_PER_TASK, &mut sizes);
+                (
+                    runs,
+                    run_pooled(pool, slots, 1, view, &sizes[..runs], &leaf),
+                )
             }
             State::Batch(chunks) => {
                 // A run of chunks per call: env k of chunk u is row u * LANES + k of the view.
-                let grain = chunks.len().div_ceil(threads).max(MIN_CHUNKS_PER_TASK);
-                run_pooled(self.pool.as_ref(), chunks, LANES, view, grain, &gb);
+                let runs = self
+                    .balance
+                    .sizes(chunks.len(), MIN_CHUNKS_PER_TASK, &mut sizes);
+                (
+                    runs,
+                    run_pooled(pool, chunks, LANES, view, &sizes[..runs], &gb),
+                )
             }
+        };
+        if let Some(ns) = times {
+            self.balance.update(&sizes[..runs], &ns);
+            self.thread_times.add(&ns, runs, self.par.n_threads());
         }
     }
 
@@ -1114,10 +1264,15 @@ impl VecEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::RngExt;
 
     /// Runs `run_pooled` over `n_units` units of `per` envs each and returns, per env, the
     /// unit that wrote it (u32::MAX where none did) and how many times each unit was visited.
     fn visit(n_units: usize, per: usize, grain: usize, threads: usize) -> (Vec<u32>, Vec<u32>) {
+        let sizes: Vec<usize> = (0..n_units)
+            .step_by(grain)
+            .map(|s| grain.min(n_units - s))
+            .collect();
         let n_envs = n_units * per - per / 2; // a short last unit, as in a partial chunk
         let mut out = StepBatch::new(n_envs);
         out.episode_length.fill(u32::MAX);
@@ -1129,7 +1284,7 @@ mod tests {
             &mut units,
             per,
             out.view(&actions),
-            grain,
+            &sizes,
             &|run: &mut [(usize, u32)], v: OutView<'_>| {
                 for (k, (u, visits)) in run.iter_mut().enumerate() {
                     *visits += 1;
@@ -1164,6 +1319,144 @@ mod tests {
     }
 
     #[test]
+    fn thread_times_count_parallel_steps_only() {
+        let cfg = ScenarioConfig::default();
+        for engine in [Engine::Scalar, Engine::Batch] {
+            let mut times = Vec::new();
+            for threads in [1, 2] {
+                let mut env = VecEnv::new(
+                    cfg.clone(),
+                    1024,
+                    engine,
+                    Autoreset::SameStep,
+                    Par::threads(threads),
+                )
+                .unwrap();
+                let mut out = StepBatch::new(1024);
+                env.reset(3, &mut out).unwrap();
+                let before = env.thread_times();
+                for _ in 0..5 {
+                    env.step(&[1u8; 1024], &mut out).unwrap();
+                }
+                times.push((before, env.thread_times()));
+            }
+            let (before, after) = times[0];
+            assert_eq!(after, ThreadTimes::default(), "one thread: {engine:?}");
+            assert_eq!(after.utilisation_since(&before), None);
+            let (before, after) = times[1];
+            assert_eq!(
+                after.parallel_steps - before.parallel_steps,
+                5,
+                "{engine:?}"
+            );
+            let u = after.utilisation_since(&before).unwrap();
+            assert!(u > 0.0 && u <= 1.0, "{engine:?}: {u}");
+        }
+    }
+
+    #[test]
+    fn results_do_not_depend_on_how_the_threads_split_the_envs() {
+        let cfg = ScenarioConfig::default();
+        let n = 1024;
+        for engine in [Engine::Scalar, Engine::Batch] {
+            let new = |par| VecEnv::new(cfg.clone(), n, engine, Autoreset::SameStep, par).unwrap();
+            let (mut seq, mut two) = (new(Par::Seq), new(Par::threads(2)));
+            let (mut a, mut b) = (StepBatch::new(n), StepBatch::new(n));
+            seq.reset(11, &mut a).unwrap();
+            two.reset(11, &mut b).unwrap();
+            let mut rng = stream(4, 0, Domain::Policy);
+            // Uneven splits that move from step to step, envs changing threads mid-episode.
+            for k in 0..40 {
+                let left = [0.25, 0.75, 0.4, 0.6, 0.5][k % 5];
+                two.balance.share = vec![left, 1.0 - left];
+                let actions: Vec<u8> = (0..n).map(|_| rng.random_range(1..=7u8)).collect();
+                seq.step(&actions, &mut a).unwrap();
+                two.step(&actions, &mut b).unwrap();
+                let bits = |o: &StepBatch| -> Vec<u32> {
+                    let obs = o.obs.iter().map(|x| x.to_bits());
+                    obs.chain(o.reward.iter().map(|x| x.to_bits())).collect()
+                };
+                assert_eq!(bits(&a), bits(&b), "{engine:?}, step {k}");
+                assert_eq!(a.terminated, b.terminated);
+                assert_eq!(a.truncated, b.truncated);
+            }
+        }
+    }
+
+    #[test]
+    fn balance_sizes_cover_the_units_and_give_each_run_its_least() {
+        let mut sizes = [0; MAX_RUNS];
+        for shares in [
+            vec![1.0],
+            vec![0.5, 0.5],
+            vec![0.25, 0.75],
+            vec![0.9, 0.1],
+            vec![0.2; 5],
+        ] {
+            let b = Balance { share: shares };
+            let t = b.share.len();
+            for n_units in [1, 31, 32, 33, 64, 100, 257, 1024, 4099] {
+                let runs = b.sizes(n_units, 32, &mut sizes);
+                let sizes = &sizes[..runs];
+                assert_eq!(sizes.iter().sum::<usize>(), n_units, "{t} runs, {n_units}");
+                if n_units <= 32 || t == 1 {
+                    assert_eq!(runs, 1);
+                } else {
+                    assert_eq!(runs, t);
+                    let least = 32.min(n_units / t);
+                    assert!(sizes.iter().all(|&s| s >= least), "{sizes:?}");
+                }
+            }
+        }
+        // Even shares split evenly.
+        let b = Balance::new(2);
+        assert_eq!(b.sizes(1024, 32, &mut sizes), 2);
+        assert_eq!(&sizes[..2], &[512, 512]);
+    }
+
+    #[test]
+    fn balance_moves_the_shares_towards_the_faster_thread_within_bounds() {
+        let mut b = Balance::new(2);
+        let mut ns = [0; MAX_RUNS];
+        // Thread 0 steps its envs three times as fast: its share tends to 3/4.
+        ns[..2].copy_from_slice(&[100, 300]);
+        b.update(&[100, 100], &ns);
+        assert!(b.share[0] > 0.5 && b.share[0] < 0.75, "{:?}", b.share);
+        for _ in 0..200 {
+            b.update(&[100, 100], &ns);
+        }
+        assert!((b.share[0] - 0.75).abs() < 1e-9, "{:?}", b.share);
+        // A thread a hundred times slower loses no more than half its even share.
+        ns[..2].copy_from_slice(&[10_000, 100]);
+        for _ in 0..200 {
+            b.update(&[100, 100], &ns);
+        }
+        assert!((b.share[0] - 0.25).abs() < 1e-9, "{:?}", b.share);
+        // An untimed run or another run count leaves the shares.
+        let before = b.share.clone();
+        ns[0] = 0;
+        b.update(&[100, 100], &ns);
+        b.update(&[200], &ns);
+        assert_eq!(b.share, before);
+    }
+
+    #[test]
+    fn utilisation_is_busy_time_over_capacity_between_two_readings() {
+        let earlier = ThreadTimes {
+            parallel_steps: 2,
+            busy_ns: 100,
+            capacity_ns: 120,
+        };
+        let later = ThreadTimes {
+            parallel_steps: 4,
+            busy_ns: 250,
+            capacity_ns: 320,
+        };
+        assert_eq!(later.utilisation_since(&earlier), Some(0.75));
+        assert_eq!(later.utilisation_since(&later), None);
+    }
+
+    #[test]
     fn a_panicking_run_reaches_the_caller_instead_of_hanging_it() {
         let pool = Par::threads(2).helpers();
         let mut out = StepBatch::new(64);
@@ -1175,7 +1468,7 @@ mod tests {
                 &mut units,
                 1,
                 out.view(&actions),
-                4,
+                &[16; 4],
                 &|run: &mut [usize], _: OutView<'_>| assert!(!run.contains(&41), "run 41"),
             )
         }));

@@ -199,7 +199,32 @@ fn bench_env_prints_json() {
         assert_eq!(v["env_steps"], 320);
         // The record names the machine it was measured on.
         assert!(v["machine"].as_str().unwrap().contains("cores available"));
+        // 16 envs are too few to split between two threads.
+        assert!(v["thread_utilisation"].is_null());
     }
+}
+
+#[test]
+fn bench_env_reports_how_busy_two_threads_were() {
+    let out = coopmerge(&[
+        "bench",
+        "env",
+        "--engine",
+        "batch",
+        "--envs",
+        "1024",
+        "--steps",
+        "10",
+        "--threads",
+        "2",
+        "--traffic",
+        "dense",
+        "--json",
+    ]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let u = v["thread_utilisation"].as_f64().unwrap();
+    assert!(u > 0.0 && u <= 1.0, "{u}");
 }
 
 #[test]

@@ -48,6 +48,15 @@ fn results_do_not_depend_on_threads() {
         trace(Engine::Scalar, 64, 64, 1, 200),
         trace(Engine::Scalar, 64, 64, 2, 200)
     );
+    // Enough envs that each thread takes a share, sized to its speed as the steps go.
+    assert_eq!(
+        trace(Engine::Batch, 1024, 1024, 1, 60),
+        trace(Engine::Batch, 1024, 1024, 2, 60)
+    );
+    assert_eq!(
+        trace(Engine::Scalar, 1024, 1024, 1, 30),
+        trace(Engine::Scalar, 1024, 1024, 2, 30)
+    );
 }
 
 #[test]

@@ -138,6 +138,9 @@ struct EnvReport {
     vehicle_steps_per_s: f64,
     mean_cars: f64,
     episodes_finished: u64,
+    /// share of the threads' time in the timed steps' parallel parts spent stepping envs, the
+    /// rest waiting for the last thread of each step (null on one thread)
+    thread_utilisation: Option<f64>,
     /// CPU model (with family and model numbers where known) and cores available
     machine: String,
 }
@@ -178,12 +181,14 @@ fn env(b: EnvBench) -> Result<()> {
         env.step(&table[k % table.len()], &mut out)?;
     }
     let mut episodes = 0u64;
+    let times_before = env.thread_times();
     let start = Instant::now();
     for k in 0..b.steps {
         env.step(&table[k % table.len()], &mut out)?;
         episodes += out.has_final_obs.iter().filter(|&&x| x).count() as u64;
     }
     let seconds = start.elapsed().as_secs_f64();
+    let thread_utilisation = env.thread_times().utilisation_since(&times_before);
     let env_steps = (b.envs * b.steps) as u64;
     let mean_cars = (0..b.envs)
         .map(|i| env.scenario(i).n_cars() as f64)
@@ -206,6 +211,7 @@ fn env(b: EnvBench) -> Result<()> {
         vehicle_steps_per_s: sps * (1.0 + mean_cars),
         mean_cars,
         episodes_finished: episodes,
+        thread_utilisation,
         machine: super::machine_info(),
     };
     if b.json {
@@ -221,6 +227,12 @@ fn env(b: EnvBench) -> Result<()> {
             r.vehicle_steps_per_s / 1e6,
             episodes
         );
+        if let Some(u) = thread_utilisation {
+            println!(
+                "threads busy {:.1} % of the steps' parallel parts",
+                100.0 * u
+            );
+        }
     }
     Ok(())
 }
