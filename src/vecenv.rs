@@ -593,8 +593,14 @@ type Run<'a, U> = (&'a mut [U], OutView<'a>);
 /// Most runs `run_pooled` splits a step into.
 const MAX_RUNS: usize = 64;
 
-/// How long each run of a step took, ns (`run_pooled`).
-type RunTimes = [u64; MAX_RUNS];
+/// When each run of a step ran (`run_pooled`).
+#[derive(Debug, Clone, Copy)]
+struct RunTimes {
+    /// from a thread taking the run to its end, ns
+    busy: [u64; MAX_RUNS],
+    /// from the step's start, before the helpers are woken, to the run's end, ns
+    done: [u64; MAX_RUNS],
+}
 
 /// Run `leaf` over consecutive runs of `sizes[r]` units each (one env each for the scalar
 /// engine, one chunk of 4 for the batch engine, `per` envs of `view` each; past `MAX_RUNS`
@@ -652,7 +658,9 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
     let runs = &runs[..n_runs];
     let threads = pool.current_num_threads() + 1;
     let finished = AtomicUsize::new(0);
-    let took: [AtomicU64; MAX_RUNS] = std::array::from_fn(|_| AtomicU64::new(0));
+    let busy: [AtomicU64; MAX_RUNS] = std::array::from_fn(|_| AtomicU64::new(0));
+    let done: [AtomicU64; MAX_RUNS] = std::array::from_fn(|_| AtomicU64::new(0));
+    let t0 = Instant::now();
     // Each run is taken once, by whichever thread locks it first.
     let step = |i: usize| {
         let taken = runs[i].lock().map(|mut r| r.take()).unwrap_or(None);
@@ -662,7 +670,9 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
             let _done = Finished(&finished);
             let start = Instant::now();
             leaf(u, v);
-            took[i].store(start.elapsed().as_nanos() as u64, Ordering::Relaxed);
+            let end = Instant::now();
+            busy[i].store((end - start).as_nanos() as u64, Ordering::Relaxed);
+            done[i].store((end - t0).as_nanos() as u64, Ordering::Relaxed);
         }
     };
     let work = |j: usize| {
@@ -686,7 +696,10 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
             }
         }
     });
-    Some(took.map(|t| t.into_inner()))
+    Some(RunTimes {
+        busy: busy.map(AtomicU64::into_inner),
+        done: done.map(AtomicU64::into_inner),
+    })
 }
 
 /// How a step's units are split among its threads: one run per thread, each thread's share
@@ -741,14 +754,17 @@ impl Balance {
         t
     }
 
-    /// Move the shares towards the speeds that runs of `sizes` took `ns` at (a step of
-    /// another run count, or with an untimed run, leaves them).
-    fn update(&mut self, sizes: &[usize], ns: &RunTimes) {
+    /// Move the shares towards the speeds of the runs of `sizes` (a step of another run count,
+    /// or with an untimed run, leaves them). A run's speed counts from the step's start, so
+    /// that a thread that starts later (a helper, woken about 3.5 µs after the caller starts)
+    /// gets the less to do: the shares tend to where the runs end together.
+    fn update(&mut self, sizes: &[usize], times: &RunTimes) {
         let t = sizes.len();
-        if t != self.share.len() || ns[..t].contains(&0) {
+        let done = &times.done[..t.min(MAX_RUNS)];
+        if t != self.share.len() || done.contains(&0) {
             return;
         }
-        let speed = |r: usize| sizes[r] as f64 / ns[r] as f64;
+        let speed = |r: usize| sizes[r] as f64 / done[r] as f64;
         let total: f64 = (0..t).map(speed).sum();
         // A share stays between half and one and a half of the even one, so that one bad
         // measurement cannot send most envs to the other core.
@@ -764,17 +780,17 @@ impl Balance {
 
 /// How busy the threads of the steps that ran on several threads were, summed over those
 /// steps (`VecEnv::thread_times`): a diagnostic of the split, which never changes a result.
-/// A step's runs are timed from when a thread takes each to when it ends; the threads that
-/// finish first wait for the last, and `utilisation` is the share of the threads' time within
-/// those spans spent stepping envs. The start-up of the helpers and the serial parts of a step
-/// are outside it.
+/// A step's parallel part lasts from its start, before the helpers are woken, to the end of
+/// its last run; `utilisation` is the share of the threads' time within it spent stepping
+/// envs, the rest being the helpers' start-up and the wait of the threads that finish first
+/// for the last. The serial parts of a step are outside it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ThreadTimes {
     /// steps that ran on more than one thread
     pub parallel_steps: u64,
     /// time the threads spent in runs, summed over threads, ns
     pub busy_ns: u64,
-    /// the longest run of each step times the threads that shared it, summed, ns
+    /// each step's parallel part (to the end of its last run) times its threads, summed, ns
     pub capacity_ns: u64,
 }
 
@@ -787,12 +803,13 @@ impl ThreadTimes {
             .then(|| (self.busy_ns - earlier.busy_ns) as f64 / capacity as f64)
     }
 
-    /// Count one step whose `runs` runs took `ns`, on `threads` threads.
-    fn add(&mut self, ns: &RunTimes, runs: usize, threads: usize) {
-        let ns = &ns[..runs.min(MAX_RUNS)];
+    /// Count one step of `runs` runs on `threads` threads.
+    fn add(&mut self, times: &RunTimes, runs: usize, threads: usize) {
+        let runs = runs.min(MAX_RUNS);
+        let last = times.done[..runs].iter().max().unwrap_or(&0);
         self.parallel_steps += 1;
-        self.busy_ns += ns.iter().sum::<u64>();
-        self.capacity_ns += ns.iter().max().unwrap_or(&0) * threads.min(ns.len()) as u64;
+        self.busy_ns += times.busy[..runs].iter().sum::<u64>();
+        self.capacity_ns += last * threads.min(runs) as u64;
     }
 }
 
@@ -1417,9 +1434,12 @@ mod tests {
     #[test]
     fn balance_moves_the_shares_towards_the_faster_thread_within_bounds() {
         let mut b = Balance::new(2);
-        let mut ns = [0; MAX_RUNS];
+        let mut ns = RunTimes {
+            busy: [1; MAX_RUNS],
+            done: [0; MAX_RUNS],
+        };
         // Thread 0 steps its envs three times as fast: its share tends to 3/4.
-        ns[..2].copy_from_slice(&[100, 300]);
+        ns.done[..2].copy_from_slice(&[100, 300]);
         b.update(&[100, 100], &ns);
         assert!(b.share[0] > 0.5 && b.share[0] < 0.75, "{:?}", b.share);
         for _ in 0..200 {
@@ -1427,14 +1447,14 @@ mod tests {
         }
         assert!((b.share[0] - 0.75).abs() < 1e-9, "{:?}", b.share);
         // A thread a hundred times slower loses no more than half its even share.
-        ns[..2].copy_from_slice(&[10_000, 100]);
+        ns.done[..2].copy_from_slice(&[10_000, 100]);
         for _ in 0..200 {
             b.update(&[100, 100], &ns);
         }
         assert!((b.share[0] - 0.25).abs() < 1e-9, "{:?}", b.share);
         // An untimed run or another run count leaves the shares.
         let before = b.share.clone();
-        ns[0] = 0;
+        ns.done[0] = 0;
         b.update(&[100, 100], &ns);
         b.update(&[200], &ns);
         assert_eq!(b.share, before);
