@@ -40,23 +40,19 @@ fn trace(engine: Engine, n_envs: usize, keep: usize, threads: usize, steps: usiz
 
 #[test]
 fn results_do_not_depend_on_threads() {
-    assert_eq!(
-        trace(Engine::Batch, 64, 64, 1, 200),
-        trace(Engine::Batch, 64, 64, 2, 200)
-    );
-    assert_eq!(
-        trace(Engine::Scalar, 64, 64, 1, 200),
-        trace(Engine::Scalar, 64, 64, 2, 200)
-    );
-    // Enough envs that each thread takes a share, sized to its speed as the steps go.
-    assert_eq!(
-        trace(Engine::Batch, 1024, 1024, 1, 60),
-        trace(Engine::Batch, 1024, 1024, 2, 60)
-    );
-    assert_eq!(
-        trace(Engine::Scalar, 1024, 1024, 1, 30),
-        trace(Engine::Scalar, 1024, 1024, 2, 30)
-    );
+    // 1024 envs are enough for each thread to take a share, sized to its speed as the steps go.
+    for (engine, n_envs, steps) in [
+        (Engine::Batch, 64, 200),
+        (Engine::Scalar, 64, 200),
+        (Engine::Batch, 1024, 60),
+        (Engine::Scalar, 1024, 30),
+    ] {
+        assert_eq!(
+            trace(engine, n_envs, n_envs, 1, steps),
+            trace(engine, n_envs, n_envs, 2, steps),
+            "{engine:?}, {n_envs} envs"
+        );
+    }
 }
 
 #[test]
