@@ -596,6 +596,10 @@ const MAX_RUNS: usize = 64;
 /// When each run of a step ran (`run_pooled`).
 #[derive(Debug, Clone, Copy)]
 struct RunTimes {
+    /// runs the step was split into
+    runs: usize,
+    /// threads that shared them, the caller's included
+    threads: usize,
     /// from a thread taking the run to its end, ns
     busy: [u64; MAX_RUNS],
     /// from the step's start, before the helpers are woken, to the run's end, ns
@@ -697,6 +701,8 @@ fn run_pooled<U: Send, L: Fn(&mut [U], OutView<'_>) + Sync>(
         }
     });
     Some(RunTimes {
+        runs: n_runs,
+        threads,
         busy: busy.map(AtomicU64::into_inner),
         done: done.map(AtomicU64::into_inner),
     })
@@ -760,8 +766,11 @@ impl Balance {
     /// gets the less to do: the shares tend to where the runs end together.
     fn update(&mut self, sizes: &[usize], times: &RunTimes) {
         let t = sizes.len();
-        let done = &times.done[..t.min(MAX_RUNS)];
-        if t != self.share.len() || done.contains(&0) {
+        if t != self.share.len() || t != times.runs {
+            return;
+        }
+        let done = &times.done[..t];
+        if done.contains(&0) {
             return;
         }
         let speed = |r: usize| sizes[r] as f64 / done[r] as f64;
@@ -803,13 +812,13 @@ impl ThreadTimes {
             .then(|| (self.busy_ns - earlier.busy_ns) as f64 / capacity as f64)
     }
 
-    /// Count one step of `runs` runs on `threads` threads.
-    fn add(&mut self, times: &RunTimes, runs: usize, threads: usize) {
-        let runs = runs.min(MAX_RUNS);
+    /// Count one step.
+    fn add(&mut self, times: &RunTimes) {
+        let runs = times.runs;
         let last = times.done[..runs].iter().max().unwrap_or(&0);
         self.parallel_steps += 1;
         self.busy_ns += times.busy[..runs].iter().sum::<u64>();
-        self.capacity_ns += last * threads.min(runs) as u64;
+        self.capacity_ns += last * times.threads.min(runs) as u64;
     }
 }
 
@@ -987,7 +996,7 @@ impl VecEnv {
         };
         if let Some(ns) = times {
             self.balance.update(&sizes[..runs], &ns);
-            self.thread_times.add(&ns, runs, self.par.n_threads());
+            self.thread_times.add(&ns);
         }
     }
 
@@ -1435,6 +1444,8 @@ mod tests {
     fn balance_moves_the_shares_towards_the_faster_thread_within_bounds() {
         let mut b = Balance::new(2);
         let mut ns = RunTimes {
+            runs: 2,
+            threads: 2,
             busy: [1; MAX_RUNS],
             done: [0; MAX_RUNS],
         };
