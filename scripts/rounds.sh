@@ -2,8 +2,13 @@
 # Alternating wall-clock rounds of `coopmerge bench env` for one or more binaries, the way
 # docs/benchmarks.md measures since 2026-12-17: each run writes its JSON to a file, and nothing
 # parses it until every round has ended (a `python3` piped beside a run took a vCPU from it and
-# cost two threads about a tenth). Prints the median and best rate of each binary and thread
-# count, the median thread utilisation, and the rates of every round in order.
+# cost two threads about a tenth). The binaries take turns, in reverse order every other round
+# (A B, then B A): two runs of one binary back to back differed by up to 15 %, with stretches
+# of rounds where the first or the second run of each pair was the faster, and a fixed order
+# would hand such a drift to one binary. Prints the median and best rate of each binary and
+# thread count, the median thread utilisation, the rates of every round in order, and the
+# median over rounds of each binary's rate divided by the first binary's in the same round
+# (the VM's speed moves far more between rounds than within one).
 #
 # usage: scripts/rounds.sh ROUNDS "THREADS..." BINARY...
 #   e.g. scripts/rounds.sh 11 "1 2" /tmp/coopmerge-before target/release/coopmerge
@@ -15,7 +20,9 @@ out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 for r in $(seq "$rounds"); do
   for t in $threads; do
-    for i in $(seq $#); do
+    order=$(seq $#)
+    [ $((r % 2)) -eq 0 ] && order=$(seq $# -1 1)
+    for i in $order; do
       bin=${!i}
       "$bin" bench env --engine "${ENGINE:-batch}" --envs "${ENVS:-4096}" --steps "${STEPS:-1000}" \
         --threads "$t" --traffic "${TRAFFIC:-dense}" --json >> "$out/$i-$t.json"
@@ -33,4 +40,9 @@ for t in threads:
         extra = f", utilisation {statistics.median(util):.3f}" if util else ""
         print(f"{t} thread(s) {b}: median {statistics.median(rates):.2f} M, best {max(rates):.2f} M{extra}")
         print("   " + " ".join(f"{x:.2f}" for x in rates))
+    first = [json.loads(l)["env_steps_per_s"] for l in open(f"{out}/1-{t}.json")]
+    for i, b in enumerate(bins[1:], 2):
+        other = [json.loads(l)["env_steps_per_s"] for l in open(f"{out}/{i}-{t}.json")]
+        ratio = statistics.median(o / f for o, f in zip(other, first))
+        print(f"{t} thread(s) {b} / {bins[0]}: median ratio per round {ratio:.3f}")
 PY
