@@ -960,8 +960,8 @@ impl VecEnv {
     {
         // A task is at least ~100 µs of work: waking the pool for less costs more than it saves.
         // Each thread takes one share of the envs (`run_pooled`), sized to its speed
-        // (`Balance`): runs of a quarter share, handed out first come, first served, moved the
-        // envs between the cores, and each run ended with a drain of its burn-in chunk.
+        // (`Balance`). Runs of a quarter share handed out first come, first served had moved
+        // the envs between the cores, and each run ended with a drain of its burn-in chunk.
         const MIN_SLOTS_PER_TASK: usize = 256;
         const MIN_CHUNKS_PER_TASK: usize = 32;
         let mut sizes = [0; MAX_RUNS];
