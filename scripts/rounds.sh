@@ -33,16 +33,16 @@ python3 - "$out" "$threads" "$@" <<'PY'
 import json, statistics, sys
 out, threads, bins = sys.argv[1], sys.argv[2].split(), sys.argv[3:]
 for t in threads:
+    per_bin = []
     for i, b in enumerate(bins, 1):
         runs = [json.loads(l) for l in open(f"{out}/{i}-{t}.json")]
         rates = [r["env_steps_per_s"] / 1e6 for r in runs]
+        per_bin.append(rates)
         util = [r["thread_utilisation"] for r in runs if r.get("thread_utilisation") is not None]
         extra = f", utilisation {statistics.median(util):.3f}" if util else ""
         print(f"{t} thread(s) {b}: median {statistics.median(rates):.2f} M, best {max(rates):.2f} M{extra}")
         print("   " + " ".join(f"{x:.2f}" for x in rates))
-    first = [json.loads(l)["env_steps_per_s"] for l in open(f"{out}/1-{t}.json")]
-    for i, b in enumerate(bins[1:], 2):
-        other = [json.loads(l)["env_steps_per_s"] for l in open(f"{out}/{i}-{t}.json")]
-        ratio = statistics.median(o / f for o, f in zip(other, first))
+    for b, rates in zip(bins[1:], per_bin[1:]):
+        ratio = statistics.median(o / f for o, f in zip(rates, per_bin[0]))
         print(f"{t} thread(s) {b} / {bins[0]}: median ratio per round {ratio:.3f}")
 PY
