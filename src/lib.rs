@@ -1,6 +1,6 @@
 //! coopmerge: a high-throughput vectorized simulator of the merge scenario of Bouton et al.,
 //! "Cooperation-Aware Reinforcement Learning for Merging in Dense Traffic" (ITSC 2019), as
-//! specified in `shared/spec/merge-scenario.md`.
+//! specified in `docs/spec/merge-scenario.md` (cited throughout as "spec §x").
 //!
 //! - [`scenario`]: the scalar f64 reference engine (one scenario; the oracle).
 //! - [`batch`]: the structure-of-arrays SIMD engine over thousands of scenarios.

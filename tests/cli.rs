@@ -329,7 +329,7 @@ fn eval_and_bench_with_belief() {
 #[test]
 fn eval_of_a_network_policy_file() {
     let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/reference/pretrained/policy_false.safetensors");
+        .join("assets/reference/policy_false.safetensors");
     let out = coopmerge(&[
         "eval",
         "--policy",

@@ -1,7 +1,8 @@
-//! The reference's pretrained Q-networks (shared/reference/pretrained, spec Appendix B): the
-//! loader reproduces their forward checks, and the RL agent evaluated greedily in `merge-v0`
-//! lands near the paper's RL row (2.09 % collisions, 46.95 steps, 0.78 % time-outs), which a
-//! faithful simulator must give (shared/reference/README.md).
+//! The reference's pretrained Q-networks, vendored in `assets/reference/` (spec Appendix B): the
+//! files are the recorded ones (`SHA256SUMS`), the loader reproduces their forward checks, and
+//! the RL agent evaluated greedily in `merge-v0` lands near the paper's RL row (2.09 %
+//! collisions, 46.95 steps, 0.78 % time-outs), which a faithful simulator must give
+//! (assets/reference/README.md).
 
 use coopmerge::config::{NegativeGap, ScenarioConfig};
 use coopmerge::eval::{evaluate_baseline, summarise, Policy};
@@ -12,14 +13,37 @@ use std::sync::Arc;
 
 fn pretrained(file: &str) -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/reference/pretrained")
+        .join("assets/reference")
         .join(file);
-    assert!(
-        p.exists(),
-        "{} is missing: the shared/ folder must sit beside the checkout",
-        p.display()
-    );
+    assert!(p.exists(), "{} is missing from the checkout", p.display());
     p
+}
+
+#[test]
+fn vendored_files_match_their_recorded_digests() {
+    use sha2::{Digest, Sha256};
+    let sums = std::fs::read_to_string(pretrained("SHA256SUMS")).unwrap();
+    let mut names = Vec::new();
+    for line in sums.lines() {
+        let (want, name) = line
+            .split_once("  ")
+            .unwrap_or_else(|| panic!("SHA256SUMS line {line:?} is not `digest  name`"));
+        let bytes = std::fs::read(pretrained(name)).unwrap();
+        let got: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        assert_eq!(got, want, "{name} differs from the recorded file");
+        names.push(name);
+    }
+    assert_eq!(
+        names,
+        [
+            "forward_checks.json",
+            "policy_false.safetensors",
+            "policy_true.safetensors"
+        ]
+    );
 }
 
 #[test]
@@ -28,6 +52,12 @@ fn forward_checks_of_both_networks() {
     let checks: serde_json::Value = serde_json::from_str(&text).unwrap();
     let cases = checks["cases"].as_array().unwrap();
     assert!(cases.len() >= 12);
+    for policy in ["policy_false", "policy_true"] {
+        assert!(
+            cases.iter().any(|c| c["policy"] == policy),
+            "no forward check of {policy}"
+        );
+    }
     for case in cases {
         let net = Mlp::load(&pretrained(&format!(
             "{}.safetensors",
