@@ -31,7 +31,7 @@ pub const LOCK_RTOL: f64 = 1.4901161193847656e-8;
 const LOG_NORMALISER: f64 = -0.5 * 15.0 * 1.8378770664093453;
 
 /// How the belief enters the observation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum BeliefEncoding {
     /// θ (or the grid posterior mean) of each present neighbour in its own cooperation slot of
@@ -46,7 +46,7 @@ pub enum BeliefEncoding {
 }
 
 /// Which filter tracks the belief.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FilterKind {
     /// the reference filter over c ∈ {0, 1}
@@ -75,8 +75,9 @@ impl Default for BeliefConfig {
     }
 }
 
-/// The `--belief` choices of the CLI.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+/// The `--belief` choices of the CLI (serde names `probability`, `reference`, `grid`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum BeliefMode {
     /// binary filter, probability encoding (the paper's belief RL)
     Probability,

@@ -30,7 +30,7 @@ pub enum ConfigError {
 }
 
 /// Main-lane traffic presets (spec 8.2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Traffic {
     /// 10 to 14 cars, as every dense-traffic experiment of the reference.

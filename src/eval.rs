@@ -41,7 +41,7 @@ impl From<BaselinePolicy> for Policy {
 }
 
 /// Built-in baseline policies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum BaselinePolicy {
     /// always action 4 (keep the current acceleration)

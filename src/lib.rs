@@ -21,6 +21,7 @@ pub mod cidm;
 pub mod collision;
 pub mod config;
 pub mod eval;
+pub mod experiment;
 pub mod geometry;
 pub mod learn;
 pub mod observation;

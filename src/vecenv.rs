@@ -17,9 +17,7 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 /// What happens after an episode ends (Gymnasium's names).
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Autoreset {
     /// The step after an episode end resets the env: its action is ignored, reward 0.
@@ -31,7 +29,8 @@ pub enum Autoreset {
 }
 
 /// Which engine steps the scenarios.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Engine {
     /// one f64 scenario at a time (the reference)
     Scalar,

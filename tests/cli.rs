@@ -591,3 +591,42 @@ fn bench_mcts_prints_decisions_per_second() {
     assert!(v["decisions_per_s"].as_f64().unwrap() > 0.0);
     assert_eq!(v["decisions"], 20);
 }
+
+#[test]
+fn enum_flags_take_the_config_names_and_list_them_when_wrong() {
+    // The library's enums carry no clap derive; the CLI reads their serde (config) names.
+    for (flag, bad, listed) in [
+        ("--traffic", "heavy", "expected `dense` or `mixed`"),
+        ("--belief", "exact", "`probability`, `reference`, `grid`"),
+        ("--obs", "full", "`plain`, `fo`, `belief`"),
+    ] {
+        fails_with(&["eval", "--policy", "keep", flag, bad], listed);
+    }
+    fails_with(
+        &["bench", "env", "--engine", "gpu"],
+        "expected `scalar` or `batch`",
+    );
+    fails_with(&["train", "--algo", "ppo"], "`dqn`, `ddqn`, `drqn`");
+    let out = coopmerge(&[
+        "eval",
+        "--policy",
+        "keep",
+        "--traffic",
+        "mixed",
+        "--obs",
+        "fo",
+        "--episodes",
+        "3",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (v["min_cars"].as_u64(), v["obs"].as_str()),
+        (Some(5), Some("fo"))
+    );
+}

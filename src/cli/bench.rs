@@ -1,6 +1,6 @@
 //! `coopmerge bench env`: env-steps per second of either engine, random actions, autoreset on.
 
-use super::ScenarioArgs;
+use super::{enum_arg, ScenarioArgs};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use coopmerge::action::N_ACTIONS;
@@ -105,7 +105,7 @@ struct MctsBench {
 #[derive(Args)]
 struct EnvBench {
     /// engine to measure
-    #[arg(long, value_enum, default_value_t = Engine::Batch)]
+    #[arg(long, value_parser = enum_arg::<Engine>, default_value = "batch", value_name = "scalar|batch")]
     engine: Engine,
     /// number of parallel envs
     #[arg(long, default_value_t = 4096)]
@@ -212,7 +212,7 @@ fn env(b: EnvBench) -> Result<()> {
         mean_cars,
         episodes_finished: episodes,
         thread_utilisation,
-        machine: super::machine_info(),
+        machine: coopmerge::experiment::machine_info(),
     };
     if b.json {
         println!("{}", serde_json::to_string(&r)?);
@@ -282,7 +282,7 @@ fn mcts(b: MctsBench) -> Result<()> {
     let report = serde_json::json!({
         "decisions": times.len(), "threads": b.threads, "iterations": b.iterations, "depth": b.depth,
         "seconds": seconds, "decisions_per_s": times.len() as f64 / seconds, "median_decision_ms": median_ms,
-        "machine": super::machine_info(),
+        "machine": coopmerge::experiment::machine_info(),
     });
     if b.json {
         println!("{report}");
@@ -392,7 +392,7 @@ fn update(b: UpdateBench) -> Result<()> {
     if b.json {
         let report = serde_json::json!({
             "backend": b.backend, "device": b.device, "placement": placement, "threads": b.threads,
-            "machine": super::machine_info(), "results": rows,
+            "machine": coopmerge::experiment::machine_info(), "results": rows,
         });
         println!("{report}");
     } else {

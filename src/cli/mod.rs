@@ -1,10 +1,10 @@
 //! Command-line interface (clap): `rollout`, `eval`, `bench`, `train`, `reproduce`, `render`,
-//! `ablation`.
+//! `ablation`. It parses arguments, shows progress and prints; the work is the library's
+//! (`coopmerge::experiment` for training, evaluation, the reproduction and the ablation).
 
 mod ablation;
 mod bench;
-pub(crate) mod eval;
-pub(crate) mod figures;
+mod eval;
 mod progress;
 mod render;
 mod reproduce;
@@ -14,6 +14,8 @@ mod train;
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use coopmerge::config::{ScenarioConfig, Traffic};
+use coopmerge::experiment::policy::ObsMode;
+use serde::de::{value::StrDeserializer, DeserializeOwned};
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -46,6 +48,21 @@ enum Command {
     Ablation(ablation::AblationArgs),
 }
 
+/// A flag whose values are a library enum's serde names (`dense`, `mixed`, ...): the library's
+/// types know nothing of clap, and a wrong value is refused with the names it accepts.
+pub fn enum_arg<T: DeserializeOwned>(s: &str) -> Result<T, String> {
+    T::deserialize(StrDeserializer::<serde::de::value::Error>::new(s)).map_err(|e| e.to_string())
+}
+
+/// `--obs`: what a network policy observes.
+#[derive(Args, Clone)]
+pub struct ObsArg {
+    /// what the agent observes: plain (RL), fo (the true cooperation levels, RL (FO)) or
+    /// belief (belief RL; `--belief` picks the filter and encoding)
+    #[arg(long, value_parser = enum_arg::<ObsMode>, value_name = "plain|fo|belief")]
+    pub obs: Option<ObsMode>,
+}
+
 /// Scenario options shared by subcommands.
 #[derive(Args, Clone)]
 pub struct ScenarioArgs {
@@ -53,12 +70,12 @@ pub struct ScenarioArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// main-lane traffic preset (sets min_cars and max_cars; overrides the config file)
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = enum_arg::<Traffic>, value_name = "dense|mixed")]
     pub traffic: Option<Traffic>,
     /// track the ego's belief over cooperation levels and put it in the observation:
     /// binary filter with the paper's probability encoding, the reference code's encoding, or
     /// the grid filter (posterior mean)
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = enum_arg::<coopmerge::belief::BeliefMode>, value_name = "probability|reference|grid")]
     pub belief: Option<coopmerge::belief::BeliefMode>,
 }
 
@@ -79,21 +96,9 @@ impl ScenarioArgs {
     }
 }
 
-/// Read a JSON file the CLI wrote, naming the file in any error.
-pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
-    use anyhow::Context;
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: corrupt", path.display()))
-}
-
-/// Write `value` as pretty JSON, atomically.
-pub(crate) fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> Result<()> {
-    coopmerge_algos::checkpoint::write_atomic(
-        path,
-        serde_json::to_string_pretty(value)?.as_bytes(),
-    )?;
-    Ok(())
+/// The command as typed, recorded in run directories.
+pub fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
 }
 
 pub fn run() -> Result<()> {
@@ -107,23 +112,4 @@ pub fn run() -> Result<()> {
         Command::Render(a) => render::run(a),
         Command::Ablation(a) => ablation::run(a),
     }
-}
-
-/// The CPU model and the cores this process may use, for reports. On x86 Linux the CPU family
-/// and model numbers come too: a VM's model name alone ("AMD EPYC") told a Zen 1 core from a
-/// Zen 3 one apart only by them, and benchmark figures differ by up to 2x between the two.
-pub(crate) fn machine_info() -> String {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let field = |key: &str| {
-        info.lines()
-            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == key))
-            .and_then(|l| l.split(':').nth(1))
-            .map(|v| v.trim().to_string())
-    };
-    let mut cpu = field("model name").unwrap_or_else(|| "unknown CPU".into());
-    if let (Some(family), Some(model)) = (field("cpu family"), field("model")) {
-        cpu = format!("{cpu} (family {family}, model {model})");
-    }
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    format!("{cpu}, {cores} cores available")
 }

@@ -1,5 +1,7 @@
-//! Progress display: an indicatif bar on a terminal, plain log lines on stderr otherwise.
+//! Progress display: an indicatif bar on a terminal, plain log lines on stderr otherwise; the
+//! experiment layer's news lines on stderr. `Console` is the CLI's `experiment::Observer`.
 
+use coopmerge::experiment::{Observer, Task};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -47,10 +49,6 @@ impl Progress {
         }
     }
 
-    pub fn set(&self, done: usize) {
-        self.set_with(done, "");
-    }
-
     /// `set`, with a status text (the latest metrics) on the bar and in the plain lines.
     pub fn set_with(&self, done: usize, status: &str) {
         if let Some(b) = &self.bar {
@@ -84,5 +82,26 @@ impl Progress {
         if let Some(b) = &self.bar {
             b.finish_and_clear();
         }
+    }
+}
+
+impl Task for Progress {
+    fn set(&self, done: u64, status: &str) {
+        self.set_with(done as usize, status);
+    }
+    fn finish(&self) {
+        Progress::finish(self);
+    }
+}
+
+/// The CLI's observer: news on stderr, a progress display per task.
+pub struct Console;
+
+impl Observer for Console {
+    fn note(&self, line: &str) {
+        eprintln!("{line}");
+    }
+    fn task(&self, label: &str, total: u64) -> Box<dyn Task + '_> {
+        Box::new(Progress::new(label, total as usize, false))
     }
 }

@@ -1,6 +1,6 @@
 //! `coopmerge rollout`: step the scalar engine from a scene file and print every step.
 
-use super::ScenarioArgs;
+use super::{enum_arg, ScenarioArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use coopmerge::action::{is_valid, KEEP, N_ACTIONS};
@@ -30,7 +30,7 @@ pub struct RolloutArgs {
     )]
     actions: Option<Vec<u8>>,
     /// built-in policy instead of an action list
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = enum_arg::<BaselinePolicy>, value_name = "keep|random")]
     policy: Option<BaselinePolicy>,
     /// stop after this many steps (the episode itself is truncated at the config's time limit)
     #[arg(long)]

@@ -4,19 +4,28 @@
 //! (1 - c)·red + c·green). Text uses the bundled DejaVu Sans, so no system font is needed.
 //! Every file is drawn to a temporary name beside its target and renamed into place.
 
-use anyhow::{Context, Result};
-use coopmerge::eval::Frame;
-use coopmerge::geometry::{
+use super::error::{bail, ensure, Context, ExperimentError, Result};
+use crate::eval::Frame;
+use crate::geometry::{
     global_pose, orthogonal_projection, Lane, CAR_LENGTH, CAR_WIDTH, MAIN_LANE_LENGTH,
     MERGE_LANE_LENGTH, ROAD_END,
 };
-use coopmerge::scenario::{Scenario, DT};
+use crate::scenario::{Scenario, DT};
 use plotters::coord::Shift;
+use plotters::drawing::DrawingAreaErrorKind;
 use plotters::prelude::*;
 use std::path::Path;
 
 const FONT: &str = "sans-serif";
 static FONT_BYTES: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+/// A drawing backend's failure (a file that cannot be written, an encoder's error), as its
+/// message.
+impl<E: std::error::Error + Send + Sync> From<DrawingAreaErrorKind<E>> for ExperimentError {
+    fn from(e: DrawingAreaErrorKind<E>) -> Self {
+        ExperimentError::Other(e.to_string())
+    }
+}
 
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
@@ -40,7 +49,7 @@ impl Format {
             Some("png") => Ok(Format::Png),
             Some("svg") => Ok(Format::Svg),
             Some("gif") => Ok(Format::Gif),
-            _ => anyhow::bail!(
+            _ => bail!(
                 "{}: the output must end in .png, .svg or .gif",
                 path.display()
             ),
@@ -89,7 +98,7 @@ fn still(path: &Path, fig: &impl Still) -> Result<()> {
         Format::Svg => atomically(path, |tmp| {
             paint(SVGBackend::new(tmp, fig.size()).into_drawing_area(), fig)
         }),
-        Format::Gif => anyhow::bail!("{}: this figure is a still (png or svg)", path.display()),
+        Format::Gif => bail!("{}: this figure is a still (png or svg)", path.display()),
     }
 }
 
@@ -231,7 +240,7 @@ const EGO_COLOUR: RGBColor = RGBColor(0, 144, 188);
 /// the main lane, spec 1.2), the merge point dashed; below, the ego's belief in the cooperation of
 /// each car it observed (lines in the car's true colour).
 pub fn trajectory(frames: &[Frame], dt: f64, title: &str, path: &Path) -> Result<()> {
-    anyhow::ensure!(!frames.is_empty(), "no frames to draw");
+    ensure!(!frames.is_empty(), "no frames to draw");
     still(path, &Trajectory { frames, dt, title })
 }
 
@@ -493,7 +502,7 @@ impl Still for Top<'_> {
 /// A top-down animation of an episode (GIF, 6 frames per second as the reference's make_gif),
 /// or its last frame as a still (PNG or SVG).
 pub fn episode(frames: &[Frame], path: &Path) -> Result<()> {
-    anyhow::ensure!(!frames.is_empty(), "no frames to draw");
+    ensure!(!frames.is_empty(), "no frames to draw");
     register_font();
     if Format::of(path)? != Format::Gif {
         let last = frames.last().expect("not empty");
@@ -507,7 +516,9 @@ pub fn episode(frames: &[Frame], path: &Path) -> Result<()> {
         );
     }
     atomically(path, |tmp| {
-        let root = BitMapBackend::gif(tmp, view_size(), 1000 / 6)?.into_drawing_area();
+        let root = BitMapBackend::gif(tmp, view_size(), 1000 / 6)
+            .map_err(|e| ExperimentError::Other(e.to_string()))?
+            .into_drawing_area();
         for f in frames {
             draw_scene(
                 &root,

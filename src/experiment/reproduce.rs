@@ -1,0 +1,1062 @@
+//! The paper's whole experiment (`coopmerge reproduce`) (paper section "Experiments"; spec 8.3
+//! curriculum, 9 DQN, 10 MCTS baselines, 11 protocol) from one TOML config
+//! (`configs/paper.toml`, embedded): train RL, RL (FO) and belief RL with the curriculum,
+//! evaluate them and the four MCTS baselines on the same seeded dense-traffic episodes, and write
+//! the table beside the paper's numbers, its bar plots (Fig. 4) and a belief-RL episode as a
+//! time-space diagram with the ego's belief (Fig. 3) and as an animation.
+//!
+//! The output directory holds every stage's result (`train/NAME-seedK/` run directories,
+//! `eval/NAME[-seedK].json` per-episode outcomes); a stage whose result is there is not redone,
+//! so an interrupted `reproduce` resumes where it stopped (a training from its checkpoint).
+
+use super::error::{ensure, Context, Result};
+use super::observer::Observer;
+use super::overrides::Sources;
+use super::policy::{policy_from_file, ObsMode};
+use super::train::{
+    train_or_resume, Algo, RunConfig, Stage, StoredTrainTime, TrainSettings, POLICY_FILE,
+    REPORT_FILE,
+};
+use super::{claim_dir, read_json, stored, write_json};
+use crate::config::ScenarioConfig;
+use crate::eval::{evaluate_baseline, summarise, EpisodeStats, EvalSummary, FilterStats, Policy};
+use crate::par::Par;
+use crate::plan::Assumption;
+use coopmerge_algos::checkpoint::write_atomic;
+use coopmerge_algos::dqn::DqnConfig;
+use coopmerge_algos::mcts::DpwConfig;
+use coopmerge_algos::stats::mean_interval;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The shipped config; its values are the defaults (a test checks they agree).
+pub const PAPER_TOML: &str = include_str!("../../configs/paper.toml");
+
+/// The seven policies of the paper's table, in the order of its figure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum PolicyId {
+    #[serde(rename = "mcts-fo")]
+    MctsFo,
+    #[serde(rename = "mcts-c0")]
+    MctsC0,
+    #[serde(rename = "mcts-c1")]
+    MctsC1,
+    #[serde(rename = "mcts-c0.5")]
+    MctsC05,
+    #[serde(rename = "rl-fo")]
+    RlFo,
+    #[serde(rename = "rl")]
+    Rl,
+    #[serde(rename = "belief-rl")]
+    BeliefRl,
+}
+
+impl PolicyId {
+    pub const ALL: [PolicyId; 7] = [
+        PolicyId::MctsFo,
+        PolicyId::MctsC0,
+        PolicyId::MctsC1,
+        PolicyId::MctsC05,
+        PolicyId::RlFo,
+        PolicyId::Rl,
+        PolicyId::BeliefRl,
+    ];
+
+    /// The config and file name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyId::MctsFo => "mcts-fo",
+            PolicyId::MctsC0 => "mcts-c0",
+            PolicyId::MctsC1 => "mcts-c1",
+            PolicyId::MctsC05 => "mcts-c0.5",
+            PolicyId::RlFo => "rl-fo",
+            PolicyId::Rl => "rl",
+            PolicyId::BeliefRl => "belief-rl",
+        }
+    }
+
+    pub fn parse(name: &str) -> Result<Self> {
+        PolicyId::ALL
+            .into_iter()
+            .find(|p| p.name() == name)
+            .with_context(|| {
+                format!(
+                    "unknown policy `{name}`; expected one of {}",
+                    PolicyId::ALL.map(|p| p.name()).join(", ")
+                )
+            })
+    }
+
+    /// The paper's label (spec 11.1).
+    pub fn label(self) -> &'static str {
+        match self {
+            PolicyId::MctsFo => "MCTS (FO)",
+            PolicyId::MctsC0 => "MCTS (c=0)",
+            PolicyId::MctsC1 => "MCTS (c=1)",
+            PolicyId::MctsC05 => "MCTS (c=0.5)",
+            PolicyId::RlFo => "RL (FO)",
+            PolicyId::Rl => "RL",
+            PolicyId::BeliefRl => "Belief RL",
+        }
+    }
+
+    /// The paper's (collisions %, steps, time-outs %): `scripts/results.csv`, spec 11.1.
+    pub fn paper(self) -> [f64; 3] {
+        match self {
+            PolicyId::MctsFo => [0.0, 58.57, 12.6],
+            PolicyId::MctsC0 => [8.2, 91.673, 78.4],
+            PolicyId::MctsC1 => [32.8, 44.817, 6.8],
+            PolicyId::MctsC05 => [19.5, 71.833, 44.0],
+            PolicyId::RlFo => [0.64, 49.7, 0.53],
+            PolicyId::Rl => [2.09, 46.95, 0.78],
+            PolicyId::BeliefRl => [0.6, 45.648, 3.7],
+        }
+    }
+
+    /// The observation of a learned policy (None for a planner).
+    pub fn learned(self) -> Option<ObsMode> {
+        match self {
+            PolicyId::RlFo => Some(ObsMode::Fo),
+            PolicyId::Rl => Some(ObsMode::Plain),
+            PolicyId::BeliefRl => Some(ObsMode::Belief),
+            _ => None,
+        }
+    }
+
+    /// The driver assumption of a planner (None for a learned policy), spec 10.4.
+    pub fn assumption(self, true_desired_speed: bool) -> Option<Assumption> {
+        let c = |level| {
+            Some(Assumption::Cooperation {
+                level,
+                true_desired_speed,
+            })
+        };
+        match self {
+            PolicyId::MctsFo => Some(Assumption::TrueModel),
+            PolicyId::MctsC0 => c(0.0),
+            PolicyId::MctsC1 => c(1.0),
+            PolicyId::MctsC05 => c(0.5),
+            _ => None,
+        }
+    }
+}
+
+/// The experiment's own settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Settings {
+    /// training seeds: seed k of K trains with `train.seed + k`
+    pub seeds: usize,
+    /// evaluation episodes per policy (the paper: 1000)
+    pub eval_episodes: usize,
+    /// evaluation seed: episode e starts from stream (eval_seed, e), the same states for every
+    /// policy
+    pub eval_seed: u64,
+    /// worker threads for evaluations (results do not depend on it)
+    pub threads: usize,
+    /// the policies to run, by name
+    pub policies: Vec<String>,
+    /// the figures show the first evaluation episode from this index on in which belief RL
+    /// reaches the goal
+    pub figure_episode: usize,
+    /// also write `episode.gif`, a top-down animation of that episode
+    pub gif: bool,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            seeds: 1,
+            eval_episodes: 1000,
+            eval_seed: 2019,
+            threads: 2,
+            policies: PolicyId::ALL.iter().map(|p| p.name().to_string()).collect(),
+            figure_episode: 0,
+            gif: true,
+        }
+    }
+}
+
+/// The reduced budget of `--quick`: the training steps (curriculum stages scaled alike) and the
+/// evaluation episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Quick {
+    pub steps: u64,
+    pub eval_episodes: usize,
+}
+
+impl Default for Quick {
+    fn default() -> Self {
+        Quick {
+            steps: 600_000,
+            eval_episodes: 200,
+        }
+    }
+}
+
+/// Planner settings of the MCTS baselines (spec 10.2, 10.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MctsSettings {
+    /// iterations per decision
+    pub iterations: usize,
+    /// search depth, decisions
+    pub depth: usize,
+    /// wall-clock budget per decision, ms, on top of the iterations (0: off, as the paper's runs)
+    pub budget_ms: u64,
+    /// assumed-c planners use the true desired speeds (the reference used 15 m/s)
+    pub assume_true_desired_speed: bool,
+}
+
+impl Default for MctsSettings {
+    fn default() -> Self {
+        MctsSettings {
+            iterations: 100,
+            depth: 40,
+            budget_ms: 0,
+            assume_true_desired_speed: false,
+        }
+    }
+}
+
+/// Everything the experiment depends on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReproduceConfig {
+    pub reproduce: Settings,
+    pub quick: Quick,
+    /// the learners' training (obs and seed are set per policy and seed)
+    pub train: TrainSettings,
+    pub dqn: DqnConfig,
+    pub mcts: MctsSettings,
+    /// the evaluation scenario (dense traffic); training uses it with the curriculum's car
+    /// ranges
+    pub scenario: ScenarioConfig,
+}
+
+impl Default for ReproduceConfig {
+    fn default() -> Self {
+        // The paper's curriculum (section "Training"; spec 8.3): mixed traffic (5 to 12 cars),
+        // then dense (10 to 14). The reference ran it by hand as two training runs, the second
+        // loading the first's weights with a new solver: fresh ε schedule and replay buffer.
+        let train = TrainSettings {
+            algo: Algo::Ddqn,
+            steps: 3_000_000,
+            final_eval_episodes: 0,
+            curriculum: vec![
+                Stage {
+                    steps: 1_500_000,
+                    min_cars: 5,
+                    max_cars: 12,
+                    keep_replay: true,
+                    restart_exploration: false,
+                },
+                Stage {
+                    steps: 1_500_000,
+                    min_cars: 10,
+                    max_cars: 14,
+                    keep_replay: false,
+                    restart_exploration: true,
+                },
+            ],
+            ..TrainSettings::default()
+        };
+        ReproduceConfig {
+            reproduce: Settings::default(),
+            quick: Quick::default(),
+            train,
+            dqn: DqnConfig::default(),
+            mcts: MctsSettings::default(),
+            scenario: ScenarioConfig::default(),
+        }
+    }
+}
+
+impl ReproduceConfig {
+    /// The policies to run, checked.
+    pub fn policies(&self) -> Result<Vec<PolicyId>> {
+        let mut out: Vec<PolicyId> = Vec::new();
+        for n in &self.reproduce.policies {
+            let p = PolicyId::parse(n).context("reproduce.policies")?;
+            ensure!(!out.contains(&p), "reproduce.policies: `{n}` twice");
+            out.push(p);
+        }
+        ensure!(!out.is_empty(), "reproduce.policies is empty");
+        // Figure order, whatever the order given.
+        out.sort_by_key(|p| PolicyId::ALL.iter().position(|q| q == p));
+        Ok(out)
+    }
+
+    /// The config of `--config FILE`, typed flags and `--set` overrides over the embedded
+    /// `configs/paper.toml`, scaled to the `[quick]` budget when `quick`, and checked.
+    pub fn resolve(sources: &Sources, quick: bool) -> Result<Self> {
+        let tree: toml::Value = toml::from_str(PAPER_TOML).context("configs/paper.toml")?;
+        let mut cfg: ReproduceConfig = sources.resolve(tree, "reproduce config")?;
+        if quick {
+            cfg.apply_quick();
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Scale the budget down to `--quick`'s.
+    pub fn apply_quick(&mut self) {
+        let (old, new) = (self.train.steps, self.quick.steps);
+        self.train.steps = new;
+        let n = self.train.curriculum.len();
+        let mut left = new;
+        for (k, s) in self.train.curriculum.iter_mut().enumerate() {
+            s.steps = if k + 1 == n {
+                left
+            } else {
+                (s.steps as u128 * new as u128 / old.max(1) as u128) as u64
+            };
+            left -= s.steps.min(left);
+        }
+        self.reproduce.eval_episodes = self.quick.eval_episodes;
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let r = &self.reproduce;
+        ensure!(r.seeds >= 1, "reproduce.seeds must be at least 1");
+        ensure!(
+            r.eval_episodes >= 1,
+            "reproduce.eval_episodes must be at least 1"
+        );
+        ensure!(r.threads >= 1, "reproduce.threads must be at least 1");
+        ensure!(
+            self.quick.steps >= 1 && self.quick.eval_episodes >= 1,
+            "quick.steps and quick.eval_episodes must be at least 1"
+        );
+        ensure!(
+            self.mcts.iterations >= 1 && self.mcts.depth >= 1,
+            "mcts.iterations and mcts.depth must be at least 1"
+        );
+        self.scenario.validate().context("scenario")?;
+        for p in self
+            .policies()?
+            .into_iter()
+            .filter(|p| p.learned().is_some())
+        {
+            self.run_config(p, 0)?;
+        }
+        Ok(())
+    }
+
+    /// The training run of learned policy `p` with seed index `k`.
+    pub fn run_config(&self, p: PolicyId, k: usize) -> Result<RunConfig> {
+        let obs = p.learned().context("not a learned policy")?;
+        let mut cfg = RunConfig {
+            train: TrainSettings {
+                obs,
+                seed: self.train.seed + k as u64,
+                ..self.train.clone()
+            },
+            dqn: self.dqn.clone(),
+            drqn: Default::default(),
+            scenario: self.scenario.clone(),
+        };
+        cfg.finish()
+            .with_context(|| format!("the training of {}", p.name()))?;
+        Ok(cfg)
+    }
+
+    /// The evaluation scenario of policy `p` (its observation mode applied).
+    pub fn eval_scenario(&self, p: PolicyId) -> ScenarioConfig {
+        let mut cfg = self.scenario.clone();
+        if let Some(obs) = p.learned() {
+            obs.apply(&mut cfg);
+        }
+        cfg
+    }
+
+    pub fn dpw(&self) -> DpwConfig {
+        DpwConfig {
+            iterations: self.mcts.iterations,
+            depth: self.mcts.depth,
+            max_time: (self.mcts.budget_ms > 0)
+                .then(|| std::time::Duration::from_millis(self.mcts.budget_ms)),
+            ..Default::default()
+        }
+    }
+
+    /// Seed indices whose results make policy `p`'s row: one run for a planner.
+    fn seed_indices(&self, p: PolicyId) -> Vec<Option<usize>> {
+        if p.learned().is_some() {
+            (0..self.reproduce.seeds).map(Some).collect()
+        } else {
+            vec![None]
+        }
+    }
+}
+
+/// One evaluation episode, as stored in `eval/*.json`.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+struct EpisodeRecord {
+    steps: u32,
+    /// "goal", "collision", "timeout" (time limit without goal or collision)
+    outcome: Outcome,
+    ret: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+enum Outcome {
+    Goal,
+    Collision,
+    Timeout,
+}
+
+/// The stored result of one policy's evaluation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct EvalRecord {
+    policy: String,
+    seed_index: Option<usize>,
+    eval_seed: u64,
+    wall_s: f64,
+    filter: Option<[f64; 3]>,
+    episodes: Vec<EpisodeRecord>,
+}
+
+impl EvalRecord {
+    fn stats(&self) -> Vec<EpisodeStats> {
+        let filter = FilterStats::default();
+        let mut out: Vec<EpisodeStats> = self
+            .episodes
+            .iter()
+            .map(|e| EpisodeStats {
+                steps: e.steps,
+                collision: e.outcome == Outcome::Collision,
+                goal: e.outcome == Outcome::Goal,
+                timeout: e.outcome == Outcome::Timeout,
+                ret: e.ret,
+                filter,
+            })
+            .collect();
+        if let (Some([judged, correct, abs_error]), Some(first)) = (self.filter, out.first_mut()) {
+            first.filter = FilterStats {
+                judged: judged as u64,
+                correct: correct as u64,
+                abs_error,
+            };
+        }
+        out
+    }
+
+    fn summary(&self) -> EvalSummary {
+        summarise(&self.stats())
+    }
+}
+
+/// One row of the results table.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub policy: &'static str,
+    pub label: &'static str,
+    pub collision_pct: f64,
+    pub collision_pct_ci95: [f64; 2],
+    pub avg_steps: f64,
+    pub avg_steps_ci95: [f64; 2],
+    pub timeout_pct: f64,
+    pub timeout_pct_ci95: [f64; 2],
+    /// intervals over seeds (Student t) with several seeds, else over episodes (Wilson / t)
+    pub interval: &'static str,
+    pub seeds: Vec<u64>,
+    pub episodes: usize,
+    pub eval_seed: u64,
+    pub train_wall_s: Option<f64>,
+    pub eval_wall_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub filter_accuracy_pct: Option<f64>,
+    pub paper_collision_pct: f64,
+    pub paper_avg_steps: f64,
+    pub paper_timeout_pct: f64,
+}
+
+/// The run directory of learned policy `p`, seed index `k`.
+fn train_dir(out: &Path, p: PolicyId, k: usize) -> PathBuf {
+    out.join("train").join(format!("{}-seed{k}", p.name()))
+}
+
+fn eval_path(out: &Path, p: PolicyId, k: Option<usize>) -> PathBuf {
+    let name = match k {
+        Some(k) => format!("{}-seed{k}.json", p.name()),
+        None => format!("{}.json", p.name()),
+    };
+    out.join("eval").join(name)
+}
+
+/// Train learned policy `p` with seed index `k` unless its run is finished; resumes an
+/// interrupted one.
+fn train_stage(
+    cfg: &ReproduceConfig,
+    out: &Path,
+    p: PolicyId,
+    k: usize,
+    label: &str,
+    obs: &dyn Observer,
+) -> Result<()> {
+    train_or_resume(&cfg.run_config(p, k)?, &train_dir(out, p, k), label, obs)
+}
+
+/// The policy to evaluate for `p` (seed index `k` for a learned one).
+pub fn policy_of(
+    cfg: &ReproduceConfig,
+    out: &Path,
+    p: PolicyId,
+    k: Option<usize>,
+) -> Result<Policy> {
+    if let Some(assumption) = p.assumption(cfg.mcts.assume_true_desired_speed) {
+        return Ok(Policy::Planner {
+            assumption,
+            dpw: cfg.dpw(),
+        });
+    }
+    policy_from_file(&train_dir(out, p, k.unwrap_or(0)).join(POLICY_FILE))
+}
+
+fn eval_stage(
+    cfg: &ReproduceConfig,
+    out: &Path,
+    p: PolicyId,
+    k: Option<usize>,
+    label: &str,
+    obs: &dyn Observer,
+) -> Result<()> {
+    let path = eval_path(out, p, k);
+    let same = |old: &EvalRecord| {
+        old.eval_seed == cfg.reproduce.eval_seed
+            && old.episodes.len() == cfg.reproduce.eval_episodes
+    };
+    if stored(&path, same)?.is_some() {
+        obs.note(&format!("{label}: finished earlier, kept"));
+        return Ok(());
+    }
+    let scenario = cfg.eval_scenario(p);
+    let policy = policy_of(cfg, out, p, k)?;
+    let n = cfg.reproduce.eval_episodes;
+    let task = obs.task(label, n as u64);
+    let start = Instant::now();
+    let eps = evaluate_baseline(
+        &scenario,
+        policy,
+        n,
+        cfg.reproduce.eval_seed,
+        Par::threads(cfg.reproduce.threads),
+        &|d| task.set(d as u64, ""),
+    );
+    task.finish();
+    let wall_s = start.elapsed().as_secs_f64();
+    let f = eps.iter().fold(FilterStats::default(), |a, e| FilterStats {
+        judged: a.judged + e.filter.judged,
+        correct: a.correct + e.filter.correct,
+        abs_error: a.abs_error + e.filter.abs_error,
+    });
+    let record = EvalRecord {
+        policy: p.name().into(),
+        seed_index: k,
+        eval_seed: cfg.reproduce.eval_seed,
+        wall_s,
+        filter: (f.judged > 0).then_some([f.judged as f64, f.correct as f64, f.abs_error]),
+        episodes: eps
+            .iter()
+            .map(|e| EpisodeRecord {
+                steps: e.steps,
+                outcome: if e.goal {
+                    Outcome::Goal
+                } else if e.collision {
+                    Outcome::Collision
+                } else {
+                    Outcome::Timeout
+                },
+                ret: e.ret,
+            })
+            .collect(),
+    };
+    std::fs::create_dir_all(out.join("eval"))?;
+    write_json(&path, &record)?;
+    let s = record.summary();
+    obs.note(&format!(
+        "{label}: collisions {:.1} %, steps {:.2}, time-outs {:.1} % ({wall_s:.1} s)",
+        s.collision_pct, s.avg_steps, s.timeout_pct
+    ));
+    Ok(())
+}
+
+fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Row> {
+    let records: Vec<EvalRecord> = cfg
+        .seed_indices(p)
+        .into_iter()
+        .map(|k| read_json(&eval_path(out, p, k)))
+        .collect::<Result<_>>()?;
+    let sums: Vec<EvalSummary> = records.iter().map(EvalRecord::summary).collect();
+    let paper = p.paper();
+    let (metric, interval) = if sums.len() == 1 {
+        let s = &sums[0];
+        (
+            [
+                (s.collision_pct, s.collision_pct_ci95),
+                (s.avg_steps, s.avg_steps_ci95),
+                (s.timeout_pct, s.timeout_pct_ci95),
+            ],
+            "episodes",
+        )
+    } else {
+        // Student t over the seeds' values, clipped to the metric's range.
+        let across = |f: fn(&EvalSummary) -> f64, hi: f64| {
+            let m = mean_interval(&sums.iter().map(f).collect::<Vec<_>>());
+            (
+                m.mean,
+                [
+                    (m.mean - m.half_width).max(0.0),
+                    (m.mean + m.half_width).min(hi),
+                ],
+            )
+        };
+        let limit = cfg.scenario.time_limit as f64;
+        (
+            [
+                across(|s| s.collision_pct, 100.0),
+                across(|s| s.avg_steps, limit),
+                across(|s| s.timeout_pct, 100.0),
+            ],
+            "seeds",
+        )
+    };
+    let train_wall_s = if p.learned().is_some() {
+        let mut total = 0.0;
+        for k in 0..cfg.reproduce.seeds {
+            let t: StoredTrainTime = read_json(&train_dir(out, p, k).join(REPORT_FILE))?;
+            total += t.train_seconds_this_session;
+        }
+        Some(total)
+    } else {
+        None
+    };
+    let filter = sums
+        .iter()
+        .filter_map(|s| s.filter_accuracy_pct)
+        .collect::<Vec<_>>();
+    Ok(Row {
+        policy: p.name(),
+        label: p.label(),
+        collision_pct: metric[0].0,
+        collision_pct_ci95: metric[0].1,
+        avg_steps: metric[1].0,
+        avg_steps_ci95: metric[1].1,
+        timeout_pct: metric[2].0,
+        timeout_pct_ci95: metric[2].1,
+        interval,
+        seeds: if p.learned().is_some() {
+            (0..cfg.reproduce.seeds as u64)
+                .map(|k| cfg.train.seed + k)
+                .collect()
+        } else {
+            Vec::new()
+        },
+        episodes: cfg.reproduce.eval_episodes,
+        eval_seed: cfg.reproduce.eval_seed,
+        train_wall_s,
+        eval_wall_s: records.iter().map(|r| r.wall_s).sum(),
+        filter_accuracy_pct: (!filter.is_empty())
+            .then(|| filter.iter().sum::<f64>() / filter.len() as f64),
+        paper_collision_pct: paper[0],
+        paper_avg_steps: paper[1],
+        paper_timeout_pct: paper[2],
+    })
+}
+
+fn fmt_ci(v: f64, ci: [f64; 2], digits: usize) -> String {
+    format!("{v:.digits$} [{:.digits$}, {:.digits$}]", ci[0], ci[1])
+}
+
+/// A paper value as `scripts/results.csv` writes it, with at least one decimal.
+fn paper(v: f64) -> String {
+    if v.fract() == 0.0 {
+        format!("{v:.1}")
+    } else {
+        v.to_string()
+    }
+}
+
+/// The Markdown table: reproduced values with 95 % intervals beside the paper's.
+pub fn markdown_table(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| policy | collisions % | paper | steps | paper | time-outs % | paper |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            r.label,
+            fmt_ci(r.collision_pct, r.collision_pct_ci95, 1),
+            paper(r.paper_collision_pct),
+            fmt_ci(r.avg_steps, r.avg_steps_ci95, 2),
+            paper(r.paper_avg_steps),
+            fmt_ci(r.timeout_pct, r.timeout_pct_ci95, 1),
+            paper(r.paper_timeout_pct)
+        );
+    }
+    s
+}
+
+fn csv(rows: &[Row]) -> String {
+    let mut s = String::from("policy,label,collision_pct,collision_pct_lo,collision_pct_hi,avg_steps,avg_steps_lo,avg_steps_hi,timeout_pct,timeout_pct_lo,timeout_pct_hi,interval,seeds,episodes,eval_seed,train_wall_s,eval_wall_s,paper_collision_pct,paper_avg_steps,paper_timeout_pct\n");
+    for r in rows {
+        s += &format!(
+            "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.policy,
+            r.label,
+            r.collision_pct,
+            r.collision_pct_ci95[0],
+            r.collision_pct_ci95[1],
+            r.avg_steps,
+            r.avg_steps_ci95[0],
+            r.avg_steps_ci95[1],
+            r.timeout_pct,
+            r.timeout_pct_ci95[0],
+            r.timeout_pct_ci95[1],
+            r.interval,
+            r.seeds
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(" "),
+            r.episodes,
+            r.eval_seed,
+            r.train_wall_s.map_or(String::new(), |w| format!("{w:.1}")),
+            (r.eval_wall_s * 10.0).round() / 10.0,
+            r.paper_collision_pct,
+            r.paper_avg_steps,
+            r.paper_timeout_pct
+        );
+    }
+    s
+}
+
+/// The policy, episode index and frames of the figure episode: the first evaluation episode from
+/// `figure_episode` on in which the figure's policy (belief RL when it ran) reaches the goal.
+#[cfg(feature = "figures")]
+fn figure_episode(
+    cfg: &ReproduceConfig,
+    out: &Path,
+) -> Result<(PolicyId, u64, Vec<crate::eval::Frame>)> {
+    use crate::eval::{episode_rng, episode_start, record_episode};
+    let policies = cfg.policies()?;
+    let p = [
+        PolicyId::BeliefRl,
+        PolicyId::Rl,
+        PolicyId::RlFo,
+        PolicyId::MctsFo,
+    ]
+    .into_iter()
+    .chain(policies.iter().copied())
+    .find(|p| policies.contains(p))
+    .expect("at least one policy");
+    let k = p.learned().map(|_| 0);
+    let record: EvalRecord = read_json(&eval_path(out, p, k))?;
+    let from = cfg.reproduce.figure_episode.min(record.episodes.len() - 1);
+    let e = (from..record.episodes.len())
+        .find(|&e| record.episodes[e].outcome == Outcome::Goal)
+        .unwrap_or(from) as u64;
+    let scenario = cfg.eval_scenario(p);
+    let policy = policy_of(cfg, out, p, k)?;
+    let seed = cfg.reproduce.eval_seed;
+    let (_, frames) = record_episode(
+        episode_start(&scenario, seed, e),
+        &scenario,
+        &policy,
+        &mut episode_rng(seed, e),
+    );
+    Ok((p, e, frames))
+}
+
+/// The figures of the report: the bar plots (Fig. 4) and the figure episode (Fig. 3) as a
+/// time-space diagram and an animation. Returns the Markdown that shows them.
+#[cfg(feature = "figures")]
+fn report_figures(cfg: &ReproduceConfig, out: &Path, rows: &[Row]) -> Result<String> {
+    use super::figures::{self, Bar};
+    let panels = [
+        ("Collisions (%)", 0usize),
+        ("Number of steps", 1),
+        ("Time-out failures (%)", 2),
+    ]
+    .map(|(title, m)| {
+        (
+            title,
+            rows.iter()
+                .map(|r| {
+                    let p = PolicyId::parse(r.policy).expect("known policy");
+                    let (value, ci95) = match m {
+                        0 => (r.collision_pct, r.collision_pct_ci95),
+                        1 => (r.avg_steps, r.avg_steps_ci95),
+                        _ => (r.timeout_pct, r.timeout_pct_ci95),
+                    };
+                    Bar {
+                        label: r.label.to_string(),
+                        value,
+                        ci95,
+                        paper: Some(p.paper()[m]),
+                    }
+                })
+                .collect::<Vec<_>>(),
+        )
+    });
+    figures::barplots(&panels, &out.join("barplots.png"))?;
+    figures::barplots(&panels, &out.join("barplots.svg"))?;
+    let (fp, e, frames) = figure_episode(cfg, out)?;
+    let title = format!(
+        "{} in dense traffic, evaluation episode {e} (seed {})",
+        fp.label(),
+        cfg.reproduce.eval_seed
+    );
+    let dt = crate::scenario::DT;
+    figures::trajectory(&frames, dt, &title, &out.join("trajectory.png"))?;
+    figures::trajectory(&frames, dt, &title, &out.join("trajectory.svg"))?;
+    if cfg.reproduce.gif {
+        figures::episode(&frames, &out.join("episode.gif"))?;
+    }
+    Ok(format!(
+        "\n![bar plots](barplots.png)\n\n![{} episode {e}](trajectory.png)\n",
+        fp.label()
+    ))
+}
+
+/// A build without the `figures` feature writes the tables only.
+#[cfg(not(feature = "figures"))]
+fn report_figures(_cfg: &ReproduceConfig, _out: &Path, _rows: &[Row]) -> Result<String> {
+    Ok("\nFigures: not drawn (a build without the `figures` feature).\n".into())
+}
+
+/// `results.json`: the rows with what produced them. Fields in alphabetical order, the order
+/// the file has always had (the rows go through `serde_json::Value`, whose maps sort their keys,
+/// for the same reason).
+#[derive(Serialize)]
+struct ResultsFile<'a> {
+    command: &'a str,
+    eval_episodes: usize,
+    eval_seed: u64,
+    machine: &'a str,
+    rows: serde_json::Value,
+    scenario: &'static str,
+    seeds: usize,
+    stage_wall_s_this_invocation: BTreeMap<&'a str, f64>,
+    train_steps: u64,
+}
+
+fn report_stage(
+    cfg: &ReproduceConfig,
+    out: &Path,
+    command: &str,
+    timings: &[(String, f64)],
+) -> Result<Vec<Row>> {
+    let rows: Vec<Row> = cfg
+        .policies()?
+        .into_iter()
+        .map(|p| row_of(cfg, out, p))
+        .collect::<Result<_>>()?;
+    let machine = super::machine_info();
+    write_atomic(&out.join("results.csv"), csv(&rows).as_bytes())?;
+    write_json(
+        &out.join("results.json"),
+        &ResultsFile {
+            command,
+            eval_episodes: cfg.reproduce.eval_episodes,
+            eval_seed: cfg.reproduce.eval_seed,
+            machine: &machine,
+            rows: serde_json::to_value(&rows)?,
+            scenario: crate::config::SCENARIO_ID,
+            seeds: cfg.reproduce.seeds,
+            stage_wall_s_this_invocation: timings.iter().map(|(k, v)| (k.as_str(), *v)).collect(),
+            train_steps: cfg.train.steps,
+        },
+    )?;
+    let figures_md = report_figures(cfg, out, &rows)?;
+    let mut md = format!(
+        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy); {} training seed(s) of {} env steps per learned policy. 95 % intervals: {}.\n\nMachine: {}.\n\n",
+        cfg.reproduce.eval_episodes,
+        cfg.reproduce.eval_seed,
+        cfg.reproduce.seeds,
+        cfg.train.steps,
+        if cfg.reproduce.seeds > 1 {
+            "over seeds (Student t) for the learned policies, over episodes (Wilson for rates, t for steps) for the planners"
+        } else {
+            "over episodes (Wilson for rates, t for steps)"
+        },
+        machine
+    );
+    md += &markdown_table(&rows);
+    md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n\n";
+    // Wall times as recorded when each stage ran (a resumed stage keeps its first timing).
+    md += "| policy | training wall time (s, all seeds) | evaluation wall time (s) |\n|---|---|---|\n";
+    for r in &rows {
+        md += &format!(
+            "| {} | {} | {:.1} |\n",
+            r.label,
+            r.train_wall_s.map_or("-".into(), |w| format!("{w:.1}")),
+            r.eval_wall_s
+        );
+    }
+    let this: f64 = timings.iter().map(|t| t.1).sum();
+    md += &format!("\nThis invocation: {this:.1} s before the report.\n");
+    md += &figures_md;
+    write_atomic(&out.join("results.md"), md.as_bytes())?;
+    Ok(rows)
+}
+
+/// What `reproduce` returns: the table's rows (also in `results.csv` / `.json`) and its
+/// Markdown (`results.md` holds it with the rest of the report).
+#[derive(Debug, Clone, Serialize)]
+pub struct ReproduceSummary {
+    pub out: PathBuf,
+    pub rows: Vec<Row>,
+    pub table: String,
+    pub wall_s: f64,
+}
+
+/// Run the experiment `cfg` in `out` (created; an interrupted run there resumes, a directory
+/// holding another config is refused): train the learned policies, evaluate every policy on the
+/// same episodes, and write the report. `command` is recorded as what produced it.
+pub fn reproduce(
+    cfg: &ReproduceConfig,
+    out: &Path,
+    command: &str,
+    obs: &dyn Observer,
+) -> Result<ReproduceSummary> {
+    // More (or fewer) seeds reuse the finished ones: every stage is kept per seed.
+    let claim = claim_dir(
+        out,
+        "config.toml",
+        cfg,
+        |old: &mut ReproduceConfig| {
+            old.reproduce.seeds = cfg.reproduce.seeds;
+            Ok(())
+        },
+        |_| {
+            format!(
+            "{} holds a run with another config (see its config.toml); use another --out, or the same settings to resume it",
+            out.display()
+        )
+        },
+    )?;
+    if claim == super::Claim::Resumed {
+        obs.note(&format!("resuming {}", out.display()));
+    }
+    write_atomic(&out.join("command.txt"), command.as_bytes())?;
+    let policies = cfg.policies()?;
+    let mut timings: Vec<(String, f64)> = Vec::new();
+    let total = Instant::now();
+
+    let learned: Vec<PolicyId> = policies
+        .iter()
+        .copied()
+        .filter(|p| p.learned().is_some())
+        .collect();
+    let n_train = learned.len() * cfg.reproduce.seeds;
+    obs.note(&format!(
+        "== stage 1/3: training {} policies x {} seed(s), {} env steps each",
+        learned.len(),
+        cfg.reproduce.seeds,
+        cfg.train.steps
+    ));
+    let mut i = 0;
+    for k in 0..cfg.reproduce.seeds {
+        for &p in &learned {
+            i += 1;
+            let t = Instant::now();
+            train_stage(
+                cfg,
+                out,
+                p,
+                k,
+                &format!("[{i}/{n_train}] train {} seed {k}", p.name()),
+                obs,
+            )?;
+            timings.push((
+                format!("train {} seed {k}", p.name()),
+                t.elapsed().as_secs_f64(),
+            ));
+        }
+    }
+
+    let jobs: Vec<(PolicyId, Option<usize>)> = policies
+        .iter()
+        .flat_map(|&p| cfg.seed_indices(p).into_iter().map(move |k| (p, k)))
+        .collect();
+    obs.note(&format!(
+        "== stage 2/3: evaluating {} policies on {} dense episodes (seed {})",
+        jobs.len(),
+        cfg.reproduce.eval_episodes,
+        cfg.reproduce.eval_seed
+    ));
+    for (i, &(p, k)) in jobs.iter().enumerate() {
+        let name = match k {
+            Some(k) => format!("{} seed {k}", p.name()),
+            None => p.name().to_string(),
+        };
+        let t = Instant::now();
+        eval_stage(
+            cfg,
+            out,
+            p,
+            k,
+            &format!("[{}/{}] eval {name}", i + 1, jobs.len()),
+            obs,
+        )?;
+        timings.push((format!("eval {name}"), t.elapsed().as_secs_f64()));
+    }
+
+    obs.note("== stage 3/3: table and figures");
+    let t = Instant::now();
+    timings.push((
+        "total before the report".into(),
+        total.elapsed().as_secs_f64(),
+    ));
+    let rows = report_stage(cfg, out, command, &timings)?;
+    obs.note(&format!(
+        "report in {:.1} s; total {:.1} s; results in {}",
+        t.elapsed().as_secs_f64(),
+        total.elapsed().as_secs_f64(),
+        out.display()
+    ));
+    Ok(ReproduceSummary {
+        out: out.to_path_buf(),
+        table: markdown_table(&rows),
+        rows,
+        wall_s: total.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_paper_toml_is_the_defaults() {
+        let parsed: ReproduceConfig = toml::from_str(PAPER_TOML).expect("configs/paper.toml");
+        assert_eq!(parsed, ReproduceConfig::default());
+        parsed.validate().unwrap();
+    }
+
+    #[test]
+    fn quick_scales_the_curriculum_to_its_budget() {
+        let mut c = ReproduceConfig::default();
+        c.apply_quick();
+        assert_eq!(c.train.steps, 600_000);
+        let stages: Vec<u64> = c.train.curriculum.iter().map(|s| s.steps).collect();
+        assert_eq!(stages, vec![300_000, 300_000]);
+        assert_eq!(c.reproduce.eval_episodes, 200);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn policy_names_round_trip_and_unknown_names_are_refused() {
+        for p in PolicyId::ALL {
+            assert_eq!(PolicyId::parse(p.name()).unwrap(), p);
+        }
+        let err = PolicyId::parse("mcts-c2").unwrap_err().to_string();
+        assert!(err.contains("mcts-c0.5"), "{err}");
+    }
+}

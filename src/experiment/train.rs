@@ -1,0 +1,712 @@
+//! Training on merge-v0 (spec 9): one `RunConfig` is the source of truth for the TOML file, the
+//! CLI's flags and `--set a.b=c`; the resolved config goes to `DIR/config.toml`. The run
+//! directory also gets `command.txt`, `metrics.csv`, checkpoints (`checkpoints/step-N/`, the
+//! newest named in `checkpoints/LATEST`), `policy.safetensors` and `eval.json`, all written
+//! atomically; a run continues from its latest checkpoint exactly (`resume`). The paper's
+//! curriculum (spec 8.3) is a list of stages.
+
+use super::error::{ensure, Context, ExperimentError, Result};
+use super::observer::Observer;
+use super::overrides::tree_of;
+use super::policy::{policy_from_safetensors, ObsMode};
+use super::{claim_dir, Claim};
+use crate::config::ScenarioConfig;
+use crate::eval::{evaluate_baseline, summarise, EvalSummary};
+use crate::learn::MergeVecEnv;
+use crate::par::Par;
+use coopmerge_algos::backend::{BackendKind, DeviceKind};
+use coopmerge_algos::checkpoint::{write_atomic, CheckpointError};
+use coopmerge_algos::dqn::{Dqn, DqnConfig};
+use coopmerge_algos::drqn::{Drqn, DrqnConfig};
+use coopmerge_algos::env::{EnvBatch, VecEnv as _};
+use coopmerge_algos::learner::{Learner, LearnerMetrics, TrainProgress, Trainer};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// DQN (the target network picks the bootstrap action)
+    Dqn,
+    /// Double DQN (the reference's setting)
+    Ddqn,
+    /// recurrent DRQN (LSTM, sequence replay, Double-Q targets; the `[drqn]` table)
+    Drqn,
+}
+
+impl Algo {
+    pub const ALL: [Algo; 3] = [Algo::Dqn, Algo::Ddqn, Algo::Drqn];
+
+    /// The config name (`dqn`, `ddqn`, `drqn`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Dqn => "dqn",
+            Algo::Ddqn => "ddqn",
+            Algo::Drqn => "drqn",
+        }
+    }
+
+    /// The name in tables and figures.
+    pub fn label(self) -> &'static str {
+        match self {
+            Algo::Dqn => "DQN",
+            Algo::Ddqn => "Double DQN",
+            Algo::Drqn => "DRQN",
+        }
+    }
+}
+
+impl std::str::FromStr for Algo {
+    type Err = ExperimentError;
+    fn from_str(s: &str) -> Result<Self> {
+        Algo::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .with_context(|| format!("unknown algorithm `{s}`; expected dqn, ddqn or drqn"))
+    }
+}
+
+/// One curriculum stage: `steps` env steps with episodes of `min_cars`..=`max_cars` cars.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage {
+    pub steps: u64,
+    pub min_cars: usize,
+    pub max_cars: usize,
+    /// keep the replay buffer from the previous stage (otherwise it starts empty)
+    #[serde(default = "yes")]
+    pub keep_replay: bool,
+    /// run the ε schedule again from 1 over this stage, as a second training run would (the
+    /// reference's manual curriculum, spec 8.3); otherwise one schedule spans the whole run
+    #[serde(default)]
+    pub restart_exploration: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// Settings of the run itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSettings {
+    pub algo: Algo,
+    pub obs: ObsMode,
+    /// env steps (transitions) to train for
+    pub steps: u64,
+    /// parallel environments
+    pub envs: usize,
+    pub seed: u64,
+    /// env worker threads (results do not depend on it)
+    pub threads: usize,
+    /// env steps between checkpoints (0: only at the end)
+    pub checkpoint_every: u64,
+    /// keep the replay buffer in checkpoints (needed for an exact resume)
+    pub checkpoint_replay: bool,
+    /// env steps between greedy evaluations that keep the best weights (0: off)
+    pub eval_every: u64,
+    /// episodes of each of those evaluations
+    pub eval_episodes: usize,
+    /// episodes of the final evaluation
+    pub final_eval_episodes: usize,
+    /// curriculum stages in order (e.g. mixed traffic, then dense); empty: the scenario's car
+    /// range throughout. Their steps must add up to `steps`; one ε schedule spans the run
+    /// unless a stage restarts it.
+    pub curriculum: Vec<Stage>,
+}
+
+impl Default for TrainSettings {
+    fn default() -> Self {
+        TrainSettings {
+            algo: Algo::Ddqn,
+            obs: ObsMode::Plain,
+            steps: 3_000_000,
+            envs: 8,
+            seed: 0,
+            threads: 1,
+            checkpoint_every: 500_000,
+            checkpoint_replay: true,
+            eval_every: 0,
+            eval_episodes: 200,
+            final_eval_episodes: 1000,
+            curriculum: Vec::new(),
+        }
+    }
+}
+
+/// Everything a run depends on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub train: TrainSettings,
+    pub dqn: DqnConfig,
+    pub drqn: DrqnConfig,
+    pub scenario: ScenarioConfig,
+}
+
+/// The evaluation seed of a run's periodic greedy evaluations (apart from training's).
+const PERIODIC_EVAL_SEED_OFFSET: u64 = 2_000_000;
+/// The evaluation seed of a run's final evaluation.
+pub const FINAL_EVAL_SEED_OFFSET: u64 = 1_000_000;
+
+impl RunConfig {
+    /// The defaults as a TOML tree, for `overrides::Sources::resolve`.
+    pub fn defaults_tree() -> toml::Value {
+        tree_of(&RunConfig::default())
+    }
+
+    /// Apply the observation mode and check every value.
+    pub fn finish(&mut self) -> Result<()> {
+        self.train.obs.apply(&mut self.scenario);
+        self.dqn.double_q = self.train.algo == Algo::Ddqn;
+        self.dqn.max_steps = self.train.steps;
+        self.drqn.max_steps = self.train.steps;
+        self.scenario.validate()?;
+        let t = &self.train;
+        ensure!(t.steps > 0, "train.steps must be at least 1");
+        ensure!(
+            t.envs > 0 && t.threads > 0,
+            "train.envs and train.threads must be at least 1"
+        );
+        ensure!(
+            self.dqn.batch_size > 0 && self.dqn.train_freq > 0 && self.dqn.target_update > 0,
+            "dqn.batch_size, dqn.train_freq and dqn.target_update must be at least 1"
+        );
+        ensure!(
+            self.dqn.buffer_size >= self.dqn.batch_size,
+            "dqn.buffer_size must hold at least one batch"
+        );
+        let r = &self.drqn;
+        ensure!(
+            r.batch_size > 0
+                && r.train_freq > 0
+                && r.target_update > 0
+                && r.trace_length > 0
+                && r.buffer_size > 0
+                && r.net.hidden > 0,
+            "drqn.batch_size, train_freq, target_update, trace_length, buffer_size and net.hidden must be at least 1"
+        );
+        if !t.curriculum.is_empty() {
+            let total: u64 = t.curriculum.iter().map(|s| s.steps).sum();
+            ensure!(
+                total == t.steps,
+                "train.steps = {} but the curriculum stages add up to {total}",
+                t.steps
+            );
+            for (k, s) in t.curriculum.iter().enumerate() {
+                let mut c = self.scenario.clone();
+                c.min_cars = s.min_cars;
+                c.max_cars = s.max_cars;
+                c.validate()
+                    .with_context(|| format!("train.curriculum[{k}]"))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The config saved in run directory `dir`, checked.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = dir.join(CONFIG_FILE);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: no {CONFIG_FILE}", dir.display()))?;
+        let mut cfg: RunConfig =
+            toml::from_str(&text).with_context(|| format!("{}: corrupt", path.display()))?;
+        cfg.finish()?;
+        Ok(cfg)
+    }
+
+    /// The default run directory, `runs/merge-v0__ALGO__OBS__seedK__UNIXTIME`.
+    pub fn default_dir(&self) -> PathBuf {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        PathBuf::from(format!(
+            "runs/{}__{}__{}__seed{}__{now}",
+            crate::config::SCENARIO_ID,
+            self.train.algo.name(),
+            self.train.obs.name(),
+            self.train.seed
+        ))
+    }
+}
+
+/// The learner of a run: the loop below is the same for every algorithm.
+enum Agent {
+    Dqn(Box<Dqn>),
+    Drqn(Box<Drqn>),
+}
+
+impl Agent {
+    fn new(cfg: &RunConfig, obs_dim: usize, n_actions: usize) -> Result<Self> {
+        let seed = cfg.train.seed;
+        Ok(match cfg.train.algo {
+            Algo::Dqn | Algo::Ddqn => Agent::Dqn(Box::new(Dqn::new(
+                obs_dim,
+                n_actions,
+                cfg.dqn.clone(),
+                seed,
+            )?)),
+            Algo::Drqn => Agent::Drqn(Box::new(Drqn::new(
+                obs_dim,
+                n_actions,
+                cfg.drqn.clone(),
+                seed,
+            )?)),
+        })
+    }
+
+    fn learner(&mut self) -> &mut dyn Learner {
+        match self {
+            Agent::Dqn(d) => d.as_mut(),
+            Agent::Drqn(d) => d.as_mut(),
+        }
+    }
+
+    fn learner_ref(&self) -> &dyn Learner {
+        match self {
+            Agent::Dqn(d) => d.as_ref(),
+            Agent::Drqn(d) => d.as_ref(),
+        }
+    }
+
+    fn placement(&self) -> String {
+        match self {
+            Agent::Dqn(d) => d.placement(),
+            Agent::Drqn(d) => d.placement(),
+        }
+    }
+
+    fn set_exploration_schedule(&mut self, origin: u64, span: u64) {
+        match self {
+            Agent::Dqn(d) => d.set_exploration_schedule(origin, span),
+            Agent::Drqn(d) => d.set_exploration_schedule(origin, span),
+        }
+    }
+
+    fn clear_replay(&mut self) {
+        match self {
+            Agent::Dqn(d) => d.clear_replay(),
+            Agent::Drqn(d) => d.clear_replay(),
+        }
+    }
+
+    /// The greedy policy's network as safetensors (the layout `eval --policy` loads).
+    fn policy_bytes(&self) -> Vec<u8> {
+        match self {
+            Agent::Dqn(d) => d.online().to_safetensors(),
+            Agent::Drqn(d) => d.online().to_safetensors(),
+        }
+    }
+
+    /// The online network's parameters, flat (to keep the best-evaluated weights).
+    fn params(&self) -> Vec<f32> {
+        match self {
+            Agent::Dqn(d) => d.online().params,
+            Agent::Drqn(d) => {
+                let net = d.online();
+                [net.lstm, net.head.params].concat()
+            }
+        }
+    }
+
+    fn set_params(&mut self, p: &[f32]) -> Result<()> {
+        match self {
+            Agent::Dqn(d) => d.set_online(p)?,
+            Agent::Drqn(d) => d.set_online(p)?,
+        }
+        Ok(())
+    }
+}
+
+/// `Learner` by delegation, so `Trainer` drives either algorithm.
+impl Learner for Agent {
+    fn act(&mut self, obs: &[f32], n: usize, explore: bool, actions: &mut [u8]) {
+        self.learner().act(obs, n, explore, actions)
+    }
+    fn observe(&mut self, obs: &[f32], actions: &[u8], out: &EnvBatch) {
+        self.learner().observe(obs, actions, out)
+    }
+    fn update(&mut self) -> Option<f32> {
+        self.learner().update()
+    }
+    fn episode_start(&mut self, env: usize) {
+        self.learner().episode_start(env)
+    }
+    fn env_steps(&self) -> u64 {
+        self.learner_ref().env_steps()
+    }
+    fn metrics(&self) -> LearnerMetrics {
+        self.learner_ref().metrics()
+    }
+    fn save(&self, dir: &Path, with_replay: bool) -> Result<(), CheckpointError> {
+        self.learner_ref().save(dir, with_replay)
+    }
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        self.learner().load(dir)
+    }
+}
+
+/// The loop's own state in a checkpoint.
+#[derive(Serialize, Deserialize)]
+struct LoopState {
+    version: u32,
+    progress: TrainProgress,
+    best_return: Option<f64>,
+    best_params: Option<Vec<f32>>,
+    metrics: String,
+}
+
+/// The trained network in a run directory (written last, atomically: a run with it is done).
+pub const POLICY_FILE: &str = "policy.safetensors";
+/// The run's report (`TrainReport`) in its directory.
+pub const REPORT_FILE: &str = "eval.json";
+/// The resolved config in a run directory.
+pub const CONFIG_FILE: &str = "config.toml";
+
+const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,losses/q_values,train/collision_rate,train/timeout_rate,eval/collision_rate,eval/timeout_rate,eval/success_rate,eval/avg_steps,time/env_sps,wall_s\n";
+
+/// What a finished run reports (also `DIR/eval.json`). The fields are in alphabetical order,
+/// the order the report's JSON has always had.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrainReport {
+    pub algo: Algo,
+    /// the best periodic evaluation's mean return (with `train.eval_every`)
+    pub best_eval_return: Option<f64>,
+    pub env_steps: u64,
+    /// the final greedy evaluation (none when `train.final_eval_episodes` is 0)
+    pub eval: Option<EvalSummary>,
+    pub eval_seed: u64,
+    pub obs: ObsMode,
+    pub scenario: &'static str,
+    /// the wall time of the training in the call that finished it
+    pub train_seconds_this_session: f64,
+}
+
+/// The one field of a stored report that later stages read back.
+#[derive(Deserialize)]
+pub(crate) struct StoredTrainTime {
+    pub train_seconds_this_session: f64,
+}
+
+fn save_checkpoint(
+    dir: &Path,
+    agent: &Agent,
+    env: &MergeVecEnv,
+    state: &LoopState,
+    with_replay: bool,
+) -> Result<()> {
+    let name = format!("step-{}", agent.env_steps());
+    let ck = dir.join("checkpoints").join(&name);
+    agent.save(&ck, with_replay)?;
+    env.save(&ck)?;
+    write_atomic(
+        &ck.join("loop.json"),
+        serde_json::to_string(state)?.as_bytes(),
+    )?;
+    write_atomic(&dir.join("checkpoints").join("LATEST"), name.as_bytes())?;
+    // Keep the newest two checkpoints.
+    let mut old: Vec<(u64, PathBuf)> = std::fs::read_dir(dir.join("checkpoints"))?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix("step-")?
+                .parse()
+                .ok()
+                .map(|n: u64| (n, e.path()))
+        })
+        .collect();
+    old.sort();
+    for (_, p) in old.iter().rev().skip(2) {
+        std::fs::remove_dir_all(p).ok();
+    }
+    Ok(())
+}
+
+fn evaluate(cfg: &RunConfig, agent: &Agent, episodes: usize, seed: u64) -> Result<EvalSummary> {
+    let policy = policy_from_safetensors(&agent.policy_bytes())?;
+    Ok(summarise(&evaluate_baseline(
+        &cfg.scenario,
+        policy,
+        episodes,
+        seed,
+        Par::threads(cfg.train.threads),
+        &|_| {},
+    )))
+}
+
+/// A new run of `cfg` in `dir` (created; `config.toml` and `command.txt` written first).
+pub fn train(
+    cfg: &RunConfig,
+    dir: &Path,
+    command: &str,
+    obs: &dyn Observer,
+) -> Result<TrainReport> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    write_atomic(&dir.join(CONFIG_FILE), toml::to_string(cfg)?.as_bytes())?;
+    write_atomic(&dir.join("command.txt"), command.as_bytes())?;
+    train_run(cfg, dir, false, "train", obs)
+}
+
+/// Continue the interrupted run in `dir` from its latest checkpoint, optionally on another
+/// backend or device (checkpoints do not depend on the backend).
+pub fn resume(
+    dir: &Path,
+    backend: Option<BackendKind>,
+    device: Option<DeviceKind>,
+    command: &str,
+    obs: &dyn Observer,
+) -> Result<TrainReport> {
+    let text = std::fs::read_to_string(dir.join(CONFIG_FILE))
+        .with_context(|| format!("--resume {}: no config.toml", dir.display()))?;
+    let mut cfg: RunConfig =
+        toml::from_str(&text).with_context(|| format!("{}/config.toml", dir.display()))?;
+    for b in [&mut cfg.dqn.backend, &mut cfg.drqn.backend] {
+        b.kind = backend.unwrap_or(b.kind);
+        b.device = device.unwrap_or(b.device);
+    }
+    cfg.finish()?;
+    write_atomic(&dir.join("command-resume.txt"), command.as_bytes())?;
+    train_run(&cfg, dir, true, "train", obs)
+}
+
+/// Train (or, with `resume`, continue from the latest checkpoint in `dir`) the run `cfg`
+/// describes, writing the run directory; returns the report also written to `eval.json` (whose
+/// greedy evaluation is skipped when `train.final_eval_episodes` is 0). `label` names the task
+/// for the observer.
+pub fn train_run(
+    cfg: &RunConfig,
+    dir: &Path,
+    resume: bool,
+    label: &str,
+    obs: &dyn Observer,
+) -> Result<TrainReport> {
+    let t = cfg.train.clone();
+    let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
+    let mut agent = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
+    let placement = agent.placement();
+    if placement != "native" {
+        obs.note(&format!("networks on {placement}"));
+    }
+    let outcomes = env.outcomes();
+    let mut state = LoopState {
+        version: coopmerge_algos::checkpoint::FORMAT_VERSION,
+        progress: TrainProgress::default(),
+        best_return: None,
+        best_params: None,
+        metrics: METRICS_HEADER.to_string(),
+    };
+    let learner_error = |e: coopmerge_algos::env::EnvError| ExperimentError::Other(e.to_string());
+    let mut trainer = if resume {
+        let latest = std::fs::read_to_string(dir.join("checkpoints/LATEST"))
+            .context("--resume: no checkpoint in the run directory")?;
+        let ck = dir.join("checkpoints").join(latest.trim());
+        agent.load(&ck)?;
+        env.load(&ck)?;
+        state = coopmerge_algos::checkpoint::read_json(&ck.join("loop.json"))?;
+        obs.note(&format!(
+            "resuming {} at {} env steps",
+            dir.display(),
+            agent.env_steps()
+        ));
+        Trainer::resume(&env, state.progress.clone())
+    } else {
+        Trainer::start(&mut agent, &mut env, t.seed).map_err(learner_error)?
+    };
+
+    // Curriculum: the stage of the current env step, applied before every vector step.
+    let stage_at = |steps: u64| -> Option<usize> {
+        let mut end = 0;
+        for (k, s) in t.curriculum.iter().enumerate() {
+            end += s.steps;
+            if steps < end {
+                return Some(k);
+            }
+        }
+        t.curriculum.len().checked_sub(1)
+    };
+    // The ε schedule of stage k: restarted at the latest restarting stage up to k.
+    let schedule = |agent: &mut Agent, k: usize| {
+        let mut origin = 0;
+        let mut span = t.steps;
+        for (j, s) in t.curriculum[..=k].iter().enumerate() {
+            if s.restart_exploration {
+                origin = t.curriculum[..j].iter().map(|s| s.steps).sum();
+                span = s.steps;
+            }
+        }
+        agent.set_exploration_schedule(origin, span);
+    };
+    let mut stage = None;
+    if let Some(now) = stage_at(agent.env_steps()) {
+        for s in &t.curriculum[..=now] {
+            env.set_car_range(s.min_cars, s.max_cars)?;
+        }
+        schedule(&mut agent, now);
+        stage = Some(now);
+    }
+    let log_every = (t.steps / 200).max(1000);
+    let mut next_log = (agent.env_steps() / log_every + 1) * log_every;
+    let next_multiple = |every: u64| {
+        agent
+            .env_steps()
+            .checked_div(every)
+            .map_or(u64::MAX, |k| (k + 1) * every)
+    };
+    let mut next_ckpt = next_multiple(t.checkpoint_every);
+    let mut next_eval = next_multiple(t.eval_every);
+    let (mut window, mut last) = (
+        Vec::new(),
+        (agent.env_steps(), *outcomes.lock().unwrap(), 0.0f64),
+    );
+    let task = obs.task(label, t.steps);
+    let start = Instant::now();
+    while agent.env_steps() < t.steps {
+        let now = stage_at(agent.env_steps());
+        if now != stage {
+            let k = now.expect("stages only advance");
+            let s = &t.curriculum[k];
+            env.set_car_range(s.min_cars, s.max_cars)?;
+            if !s.keep_replay {
+                agent.clear_replay();
+            }
+            schedule(&mut agent, k);
+            obs.note(&format!(
+                "curriculum stage {k} at {} env steps: {}-{} cars",
+                agent.env_steps(),
+                s.min_cars,
+                s.max_cars
+            ));
+            stage = now;
+        }
+        let p = trainer
+            .step(&mut agent, &mut env)
+            .map_err(learner_error)?
+            .clone();
+        window.extend_from_slice(&p.finished_returns);
+        let mut eval_cols: Option<String> = None;
+        if p.env_steps >= next_eval {
+            next_eval += t.eval_every;
+            // Greedy evaluation on seeds apart from training; the best weights are kept.
+            let s = evaluate(
+                cfg,
+                &agent,
+                t.eval_episodes,
+                t.seed + PERIODIC_EVAL_SEED_OFFSET,
+            )?;
+            eval_cols = Some(format!(
+                "{},{},{},{}",
+                s.collision_pct / 100.0,
+                s.timeout_pct / 100.0,
+                s.success_pct / 100.0,
+                s.avg_steps
+            ));
+            if state.best_return.is_none_or(|b| s.avg_return > b) {
+                state.best_return = Some(s.avg_return);
+                state.best_params = Some(agent.params());
+            }
+        }
+        if p.env_steps >= next_log || p.env_steps >= t.steps || eval_cols.is_some() {
+            let eval_cols = eval_cols.unwrap_or_else(|| ",,,".into());
+            next_log = next_log.max((p.env_steps / log_every + 1) * log_every);
+            let o = *outcomes.lock().unwrap();
+            let m = agent.metrics();
+            let done = (o.episodes - last.1.episodes).max(1) as f64;
+            let wall = start.elapsed().as_secs_f64();
+            state.metrics += &format!(
+                "{},{},{},{},{},{},{},{},{eval_cols},{},{wall}\n",
+                p.env_steps,
+                p.episodes,
+                window.iter().sum::<f32>() / window.len().max(1) as f32,
+                m.exploration_rate,
+                m.td_loss.map_or(String::new(), |l| l.to_string()),
+                m.q_values.map_or(String::new(), |q| q.to_string()),
+                (o.collisions - last.1.collisions) as f64 / done,
+                (o.timeouts - last.1.timeouts) as f64 / done,
+                (p.env_steps - last.0) as f64 / (wall - last.2).max(1e-9),
+            );
+            let status = format!(
+                "eps {:.3}  collisions {:.1} %  time-outs {:.1} %",
+                m.exploration_rate,
+                100.0 * (o.collisions - last.1.collisions) as f64 / done,
+                100.0 * (o.timeouts - last.1.timeouts) as f64 / done
+            );
+            window.clear();
+            last = (p.env_steps, o, wall);
+            task.set(p.env_steps, &status);
+        }
+        if p.env_steps >= next_ckpt {
+            next_ckpt += t.checkpoint_every;
+            state.progress = p.clone();
+            write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
+            save_checkpoint(dir, &agent, &env, &state, t.checkpoint_replay)?;
+        }
+    }
+    task.finish();
+    let train_s = start.elapsed().as_secs_f64();
+    state.progress = trainer.progress.clone();
+    write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
+    save_checkpoint(dir, &agent, &env, &state, t.checkpoint_replay)?;
+    if let Some(best) = &state.best_params {
+        // The reference restores the best-evaluated weights at the end (spec 9.2).
+        agent.set_params(best)?;
+    }
+    let policy_path = dir.join(POLICY_FILE);
+    write_atomic(&policy_path, &agent.policy_bytes())?;
+    obs.note(&format!(
+        "trained to {} env steps in {train_s:.1} s this session; policy in {}",
+        agent.env_steps(),
+        policy_path.display()
+    ));
+    let eval_seed = t.seed + FINAL_EVAL_SEED_OFFSET;
+    let eval = if t.final_eval_episodes > 0 {
+        Some(evaluate(cfg, &agent, t.final_eval_episodes, eval_seed)?)
+    } else {
+        None
+    };
+    let report = TrainReport {
+        algo: t.algo,
+        best_eval_return: state.best_return,
+        env_steps: agent.env_steps(),
+        eval,
+        eval_seed,
+        obs: t.obs,
+        scenario: crate::config::SCENARIO_ID,
+        train_seconds_this_session: train_s,
+    };
+    write_atomic(
+        &dir.join(REPORT_FILE),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
+}
+
+/// Train `run` in `dir` unless that run is finished there; an interrupted one continues from its
+/// latest checkpoint. A directory holding another config is an error, not overwritten.
+pub fn train_or_resume(run: &RunConfig, dir: &Path, label: &str, obs: &dyn Observer) -> Result<()> {
+    let claim = claim_dir(
+        dir,
+        CONFIG_FILE,
+        run,
+        |old: &mut RunConfig| old.finish(),
+        |_| {
+            format!(
+                "{} was trained with another config; use another --out or remove it",
+                dir.display()
+            )
+        },
+    )?;
+    if claim == Claim::Resumed && dir.join(REPORT_FILE).exists() && dir.join(POLICY_FILE).exists() {
+        obs.note(&format!("{label}: finished earlier, kept"));
+        return Ok(());
+    }
+    let resume = claim == Claim::Resumed && dir.join("checkpoints/LATEST").exists();
+    let report = train_run(run, dir, resume, label, obs)?;
+    obs.note(&format!(
+        "{label}: {} env steps in {:.1} s",
+        report.env_steps, report.train_seconds_this_session
+    ));
+    Ok(())
+}
