@@ -5,13 +5,13 @@
 //! writing scalar versus SIMD, and one scalar scenario step.
 //! Throughput is in env steps (or vehicle updates for the kernel), so reports read as rates.
 
-use coopmerge::batch::Chunk;
-use coopmerge::cidm::{cidm_accelerations, cidm_accelerations_sorted, EgoView};
-use coopmerge::config::{ScenarioConfig, MAX_CARS};
+use coopmerge::engine::batch::Chunk;
+use coopmerge::engine::simd::{self, EgoX4, F, LANES};
+use coopmerge::model::cidm::{cidm_accelerations, cidm_accelerations_sorted, EgoView};
+use coopmerge::model::config::{ScenarioConfig, MAX_CARS};
+use coopmerge::model::scenario::Scenario;
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
-use coopmerge::scenario::Scenario;
-use coopmerge::simd::{self, EgoX4, F, LANES};
 use coopmerge::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use rand::RngExt;

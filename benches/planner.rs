@@ -2,10 +2,10 @@
 //! depth 40, MCTS (FO) and MCTS (c = 0.5)) from fixed dense-traffic scenes, and of the generative
 //! step the planner repeats thousands of times per decision.
 
-use coopmerge::config::ScenarioConfig;
+use coopmerge::model::config::ScenarioConfig;
+use coopmerge::model::scenario::Scenario;
 use coopmerge::plan::{Assumption, MergeModel};
 use coopmerge::rng::{stream, Domain};
-use coopmerge::scenario::Scenario;
 use coopmerge_algos::mcts::{Dpw, DpwConfig, GenerativeModel};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;

@@ -15,10 +15,10 @@
 //! yields), so the alternative scene is the common one with car i moved differently. The two
 //! agree bit for bit (tests/belief_filter.rs).
 
-use crate::config::{ScenarioConfig, MAX_CARS};
-use crate::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
-use crate::observation::{neighbours_sorted, OBS_DIM};
-use crate::scenario::{advance_main, kinematics, wrap, Scenario};
+use crate::model::config::{BeliefConfig, BeliefEncoding, FilterKind, ScenarioConfig, MAX_CARS};
+use crate::model::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
+use crate::model::observation::{neighbours_sorted, OBS_DIM};
+use crate::model::scenario::{advance_main, kinematics, wrap, Scenario};
 use serde::{Deserialize, Serialize};
 
 /// Prior Pr(c = 1) of every car (spec 7.1).
@@ -29,80 +29,6 @@ pub const GUESSED_DESIRED_SPEED: f64 = 5.0;
 pub const LOCK_RTOL: f64 = 1.4901161193847656e-8;
 /// −(15/2)·ln 2π: log normaliser of a 15-dimensional unit Gaussian.
 const LOG_NORMALISER: f64 = -0.5 * 15.0 * 1.8378770664093453;
-
-/// How the belief enters the observation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum BeliefEncoding {
-    /// θ (or the grid posterior mean) of each present neighbour in its own cooperation slot of
-    /// the spec 6.2 layout (6, 9, 12, 15); absent neighbours 0. The paper's belief input.
-    Probability,
-    /// The reference code's input (spec 7.5): 1{θ > 0.5} in the permuted slots front 6,
-    /// merge 9, fore_main 12, rear_main 15; a slot whose neighbour is absent keeps its base
-    /// value, which leaks the true level when `observe_cooperation` is on.
-    Reference,
-    /// The belief is tracked but not written into the observation.
-    None,
-}
-
-/// Which filter tracks the belief.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FilterKind {
-    /// the reference filter over c ∈ {0, 1}
-    Binary,
-    /// a posterior over `grid_points` evenly spaced levels on [0, 1]
-    Grid,
-}
-
-/// Belief options of the env (`[belief]` in a scenario config).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BeliefConfig {
-    pub encoding: BeliefEncoding,
-    pub filter: FilterKind,
-    /// number of cooperation levels of the grid filter, evenly spaced on [0, 1]
-    pub grid_points: usize,
-}
-
-impl Default for BeliefConfig {
-    fn default() -> Self {
-        BeliefConfig {
-            encoding: BeliefEncoding::Probability,
-            filter: FilterKind::Binary,
-            grid_points: 11,
-        }
-    }
-}
-
-/// The `--belief` choices of the CLI (serde names `probability`, `reference`, `grid`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum BeliefMode {
-    /// binary filter, probability encoding (the paper's belief RL)
-    Probability,
-    /// binary filter, the reference code's encoding
-    Reference,
-    /// grid filter, posterior mean in the probability encoding
-    Grid,
-}
-
-impl BeliefMode {
-    pub fn config(self) -> BeliefConfig {
-        let d = BeliefConfig::default();
-        match self {
-            BeliefMode::Probability => d,
-            BeliefMode::Reference => BeliefConfig {
-                encoding: BeliefEncoding::Reference,
-                ..d
-            },
-            BeliefMode::Grid => BeliefConfig {
-                filter: FilterKind::Grid,
-                ..d
-            },
-        }
-    }
-}
 
 /// N(y; μ, I₁₅) on raw features (spec 7.3 step 4).
 #[inline]

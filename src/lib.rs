@@ -2,9 +2,19 @@
 //! "Cooperation-Aware Reinforcement Learning for Merging in Dense Traffic" (ITSC 2019), as
 //! specified in `docs/spec/merge-scenario.md` (cited throughout as "spec §x").
 //!
-//! - [`scenario`]: the scalar f64 reference engine (one scenario; the oracle).
-//! - [`batch`]: the structure-of-arrays SIMD engine over thousands of scenarios.
-//! - [`vecenv`]: the Gymnasium-style vectorized environment over either engine.
+//! The layers, each importing only those above it (docs/architecture.md):
+//! - [`model`]: the merge scenario itself: scenario options, road, actions, C-IDM drivers,
+//!   collisions, observation, and the scalar f64 reference engine (one scenario; the oracle);
+//! - [`belief`]: the ego's belief over the drivers' cooperation levels (spec 7);
+//! - [`engine`]: the structure-of-arrays SIMD engine over thousands of scenarios, with its
+//!   kernels' scalar twins in `model`;
+//! - [`vecenv`]: the Gymnasium-style vectorized environment over either engine, and its thread
+//!   scheduler;
+//! - [`plan`]: the planners' generative model of the scenario (spec 10);
+//! - [`experiment`]: policies, evaluation, training, the paper's reproduction, ablations,
+//!   figures: what the CLI, Python and sweeps call.
+//!
+//! [`par`] (explicit parallelism) and [`rng`] (the per-env stream rule) serve every layer.
 
 // Index loops over parallel SoA arrays read better than zipped iterators; negated float
 // comparisons and hand-written clamps are deliberate (NaN must fall into a defined branch).
@@ -14,24 +24,14 @@
     clippy::manual_clamp
 )]
 
-pub mod action;
-pub mod batch;
 pub mod belief;
-pub mod cidm;
-pub mod collision;
-pub mod config;
-pub mod eval;
+pub mod engine;
 pub mod experiment;
-pub mod geometry;
-pub mod learn;
-pub mod observation;
+pub mod model;
 pub mod par;
 pub mod plan;
 pub mod rng;
-pub mod scenario;
-pub mod scene;
-pub mod simd;
 pub mod vecenv;
 
-pub use config::{ScenarioConfig, Traffic};
-pub use scenario::{Scenario, StepOutcome};
+pub use model::config::{ScenarioConfig, Traffic};
+pub use model::scenario::{Scenario, StepOutcome};

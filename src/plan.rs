@@ -3,9 +3,9 @@
 //! ego's global x forward, +1 at the goal, else -1 on a collision), and the planning baselines'
 //! model assumptions (spec 10.4).
 
-use crate::config::ScenarioConfig;
-use crate::geometry::global_pose;
-use crate::scenario::Scenario;
+use crate::model::config::ScenarioConfig;
+use crate::model::geometry::global_pose;
+use crate::model::scenario::Scenario;
 use coopmerge_algos::mcts::GenerativeModel;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -57,7 +57,7 @@ impl GenerativeModel for MergeModel {
     type State = Scenario;
 
     fn n_actions(&self) -> usize {
-        crate::action::N_ACTIONS
+        crate::model::action::N_ACTIONS
     }
 
     fn is_terminal(&self, s: &Scenario) -> bool {

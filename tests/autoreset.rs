@@ -1,10 +1,10 @@
 //! Gymnasium autoreset semantics of the vectorized env: `SameStep` (final observation kept),
 //! `NextStep` (the step after the end resets, its action ignored) and `Disabled` (caller resets).
 
-use coopmerge::config::ScenarioConfig;
+use coopmerge::model::config::ScenarioConfig;
+use coopmerge::model::scenario::Scenario;
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
-use coopmerge::scenario::Scenario;
 use coopmerge::vecenv::{Autoreset, Engine, EnvError, StepBatch, VecEnv};
 
 fn cfg() -> ScenarioConfig {
@@ -106,7 +106,7 @@ fn episode_return_and_length_accumulate() {
     let mut out = StepBatch::new(1);
     env.reset(0, &mut out).unwrap();
     let mut sc = Scenario::empty();
-    sc.ego.lane = coopmerge::geometry::Lane::Main;
+    sc.ego.lane = coopmerge::model::geometry::Lane::Main;
     sc.ego.s = 145.0;
     sc.ego.v = 5.0;
     env.set_scenario(0, &sc);

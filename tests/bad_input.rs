@@ -1,9 +1,9 @@
 //! Bad input gets a clear error naming what is wrong: config files with unknown keys or
 //! out-of-range values, malformed scene files, and misuse of the env API.
 
-use coopmerge::config::ScenarioConfig;
+use coopmerge::model::config::ScenarioConfig;
+use coopmerge::model::scene::SceneFile;
 use coopmerge::par::Par;
-use coopmerge::scene::SceneFile;
 use coopmerge::vecenv::{Autoreset, Engine, EnvError, StepBatch, VecEnv};
 
 fn config_error(text: &str) -> String {

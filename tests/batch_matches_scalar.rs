@@ -2,7 +2,7 @@
 //! flags and observations at every step, over >= 1000 random episodes in dense and mixed
 //! traffic, with 1 and 2 threads (issue: "Two engines, one behaviour").
 
-use coopmerge::config::{Cooperation, NegativeGap, ScenarioConfig, Traffic};
+use coopmerge::model::config::{Cooperation, NegativeGap, ScenarioConfig, Traffic};
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
 use coopmerge::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
@@ -154,7 +154,7 @@ fn batch_matches_scalar_under_every_option() {
 fn batch_matches_scalar_with_belief_filters() {
     // 3 x 400 episodes: the SIMD-batched belief update equals the scalar one bit for bit, and
     // the scalar one equals the literal re-simulation (tests/belief_filter.rs).
-    use coopmerge::belief::{BeliefConfig, BeliefEncoding, FilterKind};
+    use coopmerge::model::config::{BeliefConfig, BeliefEncoding, FilterKind};
     let base = ScenarioConfig::with_traffic(Traffic::Dense);
     for belief in [
         BeliefConfig::default(),

@@ -4,11 +4,11 @@
 //! same stream, bit for bit (spec 8.1: car count, slots, speeds, drivers, then 10 to 20 burn-in
 //! steps of the cars alone, the ego at the ramp start).
 
-use coopmerge::batch::Chunk;
-use coopmerge::config::{Cooperation, NegativeGap, ScenarioConfig};
+use coopmerge::engine::batch::Chunk;
+use coopmerge::engine::simd::LANES;
+use coopmerge::model::config::{Cooperation, NegativeGap, ScenarioConfig};
+use coopmerge::model::scenario::Scenario;
 use coopmerge::rng::{stream, Domain};
-use coopmerge::scenario::Scenario;
-use coopmerge::simd::LANES;
 
 /// Burn in `episodes` episodes (streams `first..first + episodes` of `seed`) through `lanes`
 /// lanes of one chunk as the env does, each lane taking the next episode as soon as its own

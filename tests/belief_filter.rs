@@ -5,13 +5,13 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use coopmerge::belief::{
-    update_binary_literal, Belief, BeliefConfig, BeliefEncoding, FilterKind, PRIOR,
+use coopmerge::belief::{update_binary_literal, Belief, PRIOR};
+use coopmerge::model::config::{
+    BeliefConfig, BeliefEncoding, Cooperation, FilterKind, ScenarioConfig, Traffic,
 };
-use coopmerge::config::{Cooperation, ScenarioConfig, Traffic};
-use coopmerge::geometry::Lane;
+use coopmerge::model::geometry::Lane;
+use coopmerge::model::scenario::{Ego, Scenario};
 use coopmerge::rng::{stream, Domain};
-use coopmerge::scenario::{Ego, Scenario};
 use rand::RngExt;
 
 fn binary() -> BeliefConfig {
@@ -193,7 +193,7 @@ fn grid_filter_estimates_continuous_levels_better() {
         b.update(prev, a, next, &cfg);
         g.update(prev, a, next, &cfg);
         let order = next.order();
-        let nb = coopmerge::observation::neighbours_sorted(
+        let nb = coopmerge::model::observation::neighbours_sorted(
             next.ego.lane,
             next.ego.s,
             &next.car_s()[..next.n_cars()],

@@ -2,8 +2,8 @@
 //! save / restore of the learner and the envs in the middle give the same network, bit for bit.
 //! Corrupt or mismatched checkpoints get clear errors.
 
-use coopmerge::config::ScenarioConfig;
-use coopmerge::learn::MergeVecEnv;
+use coopmerge::experiment::learn::MergeVecEnv;
+use coopmerge::model::config::ScenarioConfig;
 use coopmerge::par::Par;
 use coopmerge_algos::checkpoint::CheckpointError;
 use coopmerge_algos::dqn::{Dqn, DqnConfig};

@@ -1,8 +1,8 @@
 //! Same seed, same results, bit for bit: across thread counts, batch sizes, engines, repeated
 //! resets and evaluation thread counts (DEVELOPERS.md "Determinism is a contract").
 
-use coopmerge::config::{ScenarioConfig, Traffic};
-use coopmerge::eval::{evaluate_baseline, summarise, BaselinePolicy};
+use coopmerge::experiment::eval::{evaluate_baseline, summarise, BaselinePolicy};
+use coopmerge::model::config::{ScenarioConfig, Traffic};
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
 use coopmerge::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
@@ -112,7 +112,7 @@ fn evaluation_does_not_depend_on_threads() {
 /// draw nothing, so evaluation episode e starts from the same scene in every mode.
 #[test]
 fn evaluation_states_are_the_same_for_every_observation_mode() {
-    use coopmerge::eval::episode_start;
+    use coopmerge::experiment::eval::episode_start;
     let plain = ScenarioConfig::with_traffic(Traffic::Dense);
     let fo = ScenarioConfig {
         observe_cooperation: true,

@@ -1,10 +1,10 @@
 //! The merge scenario as the planners' generative model (spec 10.3, 10.4): the MCTS reward
 //! and the drivers the baselines assume.
 
-use coopmerge::config::ScenarioConfig;
-use coopmerge::geometry::Lane;
+use coopmerge::model::config::ScenarioConfig;
+use coopmerge::model::geometry::Lane;
+use coopmerge::model::scenario::{Ego, Scenario};
 use coopmerge::plan::{Assumption, MergeModel, DEFAULT_DESIRED_SPEED, PROGRESS_REWARD};
-use coopmerge::scenario::{Ego, Scenario};
 use coopmerge_algos::mcts::GenerativeModel;
 use rand::SeedableRng;
 

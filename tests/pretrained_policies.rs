@@ -4,8 +4,8 @@
 //! collisions, 46.95 steps, 0.78 % time-outs), which a faithful simulator must give
 //! (assets/reference/README.md).
 
-use coopmerge::config::{NegativeGap, ScenarioConfig};
-use coopmerge::eval::{evaluate_baseline, summarise, Policy};
+use coopmerge::experiment::eval::{evaluate_baseline, summarise, Policy};
+use coopmerge::model::config::{NegativeGap, ScenarioConfig};
 use coopmerge::par::Par;
 use coopmerge_algos::mlp::{Mlp, ModelError};
 use std::path::PathBuf;

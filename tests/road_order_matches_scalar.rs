@@ -4,12 +4,12 @@
 //! car passing another (which breaks the road order until the lane is sorted again). Spec 5.2
 //! (leaders and the ring rule) and 6.1 (neighbour roles, ties to the lowest index).
 
-use coopmerge::batch::Chunk;
-use coopmerge::config::{NegativeGap, ScenarioConfig, MAX_CARS};
-use coopmerge::geometry::Lane;
-use coopmerge::observation::{neighbours, OBS_DIM};
-use coopmerge::scenario::{Ego, Scenario};
-use coopmerge::simd::{road_order_check, LANES};
+use coopmerge::engine::batch::Chunk;
+use coopmerge::engine::simd::{road_order_check, LANES};
+use coopmerge::model::config::{NegativeGap, ScenarioConfig, MAX_CARS};
+use coopmerge::model::geometry::Lane;
+use coopmerge::model::observation::{neighbours, OBS_DIM};
+use coopmerge::model::scenario::{Ego, Scenario};
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use ties::{positions, PROPTEST_SEED};
@@ -236,11 +236,11 @@ fn distance_ties_go_to_the_lowest_index_whatever_the_slot_order() {
 /// irregular lanes and [checked acceleration, checked IDM, tie-free acceleration, tie-free
 /// IDM]. Without `EGO` the tie-free kernel skips the ego's leader tests.
 fn both_kernels<const EGO: bool>(
-    ego: coopmerge::simd::EgoX4,
+    ego: coopmerge::engine::simd::EgoX4,
     chunk: &Chunk,
     gap: NegativeGap,
-) -> (u32, [[coopmerge::simd::F; MAX_CARS]; 4]) {
-    use coopmerge::simd::{
+) -> (u32, [[coopmerge::engine::simd::F; MAX_CARS]; 4]) {
+    use coopmerge::engine::simd::{
         cidm_accelerations_road_order, cidm_accelerations_road_order_tie_free, F,
     };
     let mut out = [[F::ZERO; MAX_CARS]; 4];
@@ -333,7 +333,7 @@ proptest! {
         ramp_s in [0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64, 0.0..49.99f64],
         ramp_v in [ego_speed(), ego_speed(), ego_speed(), ego_speed()],
     ) {
-        use coopmerge::simd::{EgoX4, F};
+        use coopmerge::engine::simd::{EgoX4, F};
         let cfg = ScenarioConfig {
             idm_negative_gap: if brake { NegativeGap::Brake } else { NegativeGap::Formula },
             ..ScenarioConfig::default()
@@ -399,7 +399,7 @@ proptest! {
         accs in prop::collection::vec([-2.0..2.0f64, -2.0..2.0f64, -2.0..2.0f64, -2.0..2.0f64], MAX_CARS),
         n in 0..=MAX_CARS,
     ) {
-        use coopmerge::simd::{propagate_and_check, propagate_cars, F};
+        use coopmerge::engine::simd::{propagate_and_check, propagate_cars, F};
         let mut s = [F::splat(f64::INFINITY); MAX_CARS];
         let mut v = [F::ZERO; MAX_CARS];
         let mut a = [F::ZERO; MAX_CARS];

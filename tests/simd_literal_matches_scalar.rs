@@ -3,9 +3,9 @@
 //! accelerations (`cidm::cidm_accelerations`, spec 5.2-5.4) in every lane, with the tie rules:
 //! equal positions, rounded-distance ties, the ego winning ties, the ring's ends.
 
-use coopmerge::cidm::{cidm_accelerations, EgoView};
-use coopmerge::config::{NegativeGap, MAX_CARS};
-use coopmerge::simd::{self, EgoX4, F, LANES};
+use coopmerge::engine::simd::{self, EgoX4, F, LANES};
+use coopmerge::model::cidm::{cidm_accelerations, EgoView};
+use coopmerge::model::config::{NegativeGap, MAX_CARS};
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use ties::{positions, PROPTEST_SEED};

@@ -3,10 +3,12 @@
 //! tie rule: equal positions, distinct positions whose rounded distances tie, the ego winning
 //! ties, cars at the ring's ends.
 
-use coopmerge::cidm::{cidm_accelerations, cidm_accelerations_sorted, sort_by_position, EgoView};
-use coopmerge::config::NegativeGap;
-use coopmerge::geometry::Lane;
-use coopmerge::observation::{neighbours, neighbours_sorted};
+use coopmerge::model::cidm::{
+    cidm_accelerations, cidm_accelerations_sorted, sort_by_position, EgoView,
+};
+use coopmerge::model::config::NegativeGap;
+use coopmerge::model::geometry::Lane;
+use coopmerge::model::observation::{neighbours, neighbours_sorted};
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use ties::{positions, PROPTEST_SEED};

@@ -2,14 +2,14 @@
 //! collisions, features, IDM / C-IDM), the tables of 1.4, 5.1, 5.3 and 6.2, the Appendix A trace
 //! of runtests T3, and runtests T1 and T2 (12.1).
 
-use coopmerge::action::action_map;
-use coopmerge::cidm::{cidm_accelerations, idm_acceleration, EgoView};
-use coopmerge::collision::vehicles_collide;
-use coopmerge::config::{Cooperation, NegativeGap, ScenarioConfig};
-use coopmerge::geometry::{self, global_pose, Lane, MERGE_LANE_LENGTH};
-use coopmerge::observation::{decode_ego, NORMALISERS};
+use coopmerge::model::action::action_map;
+use coopmerge::model::cidm::{cidm_accelerations, idm_acceleration, EgoView};
+use coopmerge::model::collision::vehicles_collide;
+use coopmerge::model::config::{Cooperation, NegativeGap, ScenarioConfig};
+use coopmerge::model::geometry::{self, global_pose, Lane, MERGE_LANE_LENGTH};
+use coopmerge::model::observation::{decode_ego, NORMALISERS};
+use coopmerge::model::scenario::{advance, advance_main, kinematics, wrap, Ego, Scenario};
 use coopmerge::rng::{stream, Domain};
-use coopmerge::scenario::{advance, advance_main, kinematics, wrap, Ego, Scenario};
 use rand::RngExt;
 
 fn close(a: f64, b: f64, tol: f64) -> bool {

@@ -3,7 +3,7 @@
 use super::{enum_arg, ScenarioArgs};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use coopmerge::action::N_ACTIONS;
+use coopmerge::model::action::N_ACTIONS;
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
 use coopmerge::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
@@ -238,8 +238,8 @@ fn env(b: EnvBench) -> Result<()> {
 }
 
 fn mcts(b: MctsBench) -> Result<()> {
+    use coopmerge::model::scenario::Scenario;
     use coopmerge::plan::MergeModel;
-    use coopmerge::scenario::Scenario;
     use coopmerge_algos::mcts::{Dpw, DpwConfig};
     use rayon::prelude::*;
     anyhow::ensure!(

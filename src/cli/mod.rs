@@ -13,8 +13,8 @@ mod train;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
-use coopmerge::config::{ScenarioConfig, Traffic};
 use coopmerge::experiment::policy::ObsMode;
+use coopmerge::model::config::{ScenarioConfig, Traffic};
 use serde::de::{value::StrDeserializer, DeserializeOwned};
 use std::path::PathBuf;
 
@@ -75,8 +75,8 @@ pub struct ScenarioArgs {
     /// track the ego's belief over cooperation levels and put it in the observation:
     /// binary filter with the paper's probability encoding, the reference code's encoding, or
     /// the grid filter (posterior mean)
-    #[arg(long, value_parser = enum_arg::<coopmerge::belief::BeliefMode>, value_name = "probability|reference|grid")]
-    pub belief: Option<coopmerge::belief::BeliefMode>,
+    #[arg(long, value_parser = enum_arg::<coopmerge::model::config::BeliefMode>, value_name = "probability|reference|grid")]
+    pub belief: Option<coopmerge::model::config::BeliefMode>,
 }
 
 impl ScenarioArgs {

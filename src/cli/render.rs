@@ -4,7 +4,7 @@
 use anyhow::Result;
 use clap::Args;
 use coopmerge::experiment::render::{render_run, render_scene};
-use coopmerge::scene::SceneFile;
+use coopmerge::model::scene::SceneFile;
 use std::path::PathBuf;
 
 #[derive(Args)]

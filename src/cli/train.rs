@@ -18,11 +18,11 @@ pub struct TrainArgs {
     #[command(flatten)]
     obs: ObsArg,
     /// main-lane traffic preset
-    #[arg(long, value_parser = enum_arg::<coopmerge::config::Traffic>, value_name = "dense|mixed")]
-    traffic: Option<coopmerge::config::Traffic>,
+    #[arg(long, value_parser = enum_arg::<coopmerge::model::config::Traffic>, value_name = "dense|mixed")]
+    traffic: Option<coopmerge::model::config::Traffic>,
     /// belief filter and encoding (with --obs belief)
-    #[arg(long, value_parser = enum_arg::<coopmerge::belief::BeliefMode>, value_name = "probability|reference|grid")]
-    belief: Option<coopmerge::belief::BeliefMode>,
+    #[arg(long, value_parser = enum_arg::<coopmerge::model::config::BeliefMode>, value_name = "probability|reference|grid")]
+    belief: Option<coopmerge::model::config::BeliefMode>,
     #[arg(long)]
     seed: Option<u64>,
     /// env steps to train for (train.steps; the reference's run is 3e6)

@@ -15,8 +15,8 @@ use super::train::{
     train_or_resume, Algo, RunConfig, StoredTrainTime, TrainSettings, POLICY_FILE, REPORT_FILE,
 };
 use super::{claim_dir, read_json, stored, write_json};
-use crate::config::ScenarioConfig;
-use crate::eval::{evaluate_baseline, summarise};
+use crate::experiment::eval::{evaluate_baseline, summarise};
+use crate::model::config::ScenarioConfig;
 use crate::par::Par;
 use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::DqnConfig;

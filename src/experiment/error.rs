@@ -20,7 +20,7 @@ pub enum ExperimentError {
     #[error(transparent)]
     Io(#[from] std::io::Error),
     #[error(transparent)]
-    Scenario(#[from] crate::config::ConfigError),
+    Scenario(#[from] crate::model::config::ConfigError),
     #[error(transparent)]
     Env(#[from] crate::vecenv::EnvError),
     #[error(transparent)]

@@ -5,8 +5,8 @@
 use super::error::{ensure, Result};
 use super::observer::Observer;
 use super::policy::{policy_by_name, ObsMode, PlannerOptions};
-use crate::config::ScenarioConfig;
-use crate::eval::{evaluate_baseline, summarise, EvalSummary};
+use crate::experiment::eval::{evaluate_baseline, summarise, EvalSummary};
+use crate::model::config::ScenarioConfig;
 use crate::par::Par;
 use serde::{Deserialize, Serialize};
 
@@ -77,7 +77,7 @@ pub fn evaluate(
     );
     task.finish();
     Ok(EvalReport {
-        scenario: crate::config::SCENARIO_ID,
+        scenario: crate::model::config::SCENARIO_ID,
         summary: summarise(&eps),
         policy: req.policy.clone(),
         obs: req.obs,

@@ -5,12 +5,12 @@
 //! Every file is drawn to a temporary name beside its target and renamed into place.
 
 use super::error::{bail, ensure, Context, ExperimentError, Result};
-use crate::eval::Frame;
-use crate::geometry::{
+use crate::experiment::eval::Frame;
+use crate::model::geometry::{
     global_pose, orthogonal_projection, Lane, CAR_LENGTH, CAR_WIDTH, MAIN_LANE_LENGTH,
     MERGE_LANE_LENGTH, ROAD_END,
 };
-use crate::scenario::{Scenario, DT};
+use crate::model::scenario::{Scenario, DT};
 use plotters::coord::Shift;
 use plotters::drawing::DrawingAreaErrorKind;
 use plotters::prelude::*;

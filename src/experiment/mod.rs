@@ -3,6 +3,8 @@
 //! summaries, so that the CLI, a Python caller and a cluster sweep run the same code. The CLI
 //! only parses arguments, shows progress (through an [`Observer`]) and prints.
 //!
+//! - [`eval`]: episodes of any policy (baselines, Q-networks, planners) with the paper's
+//!   metrics (spec 11.4); [`learn`]: the merge env behind the learners' `VecEnv` trait;
 //! - [`overrides`]: config files and `--set key=value` edits of one TOML tree;
 //! - [`policy`]: observation modes, Q-network files and policies by name;
 //! - [`evaluate`]: one policy on seeded episodes with the paper's metrics (spec 11.4);
@@ -16,9 +18,11 @@
 
 pub mod ablation;
 pub mod error;
+pub mod eval;
 pub mod evaluate;
 #[cfg(feature = "figures")]
 pub mod figures;
+pub mod learn;
 pub mod observer;
 pub mod overrides;
 pub mod policy;

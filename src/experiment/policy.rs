@@ -4,10 +4,10 @@
 //! spec 10, or a file).
 
 use super::error::{ensure, Context, ExperimentError, Result};
-use crate::action::N_ACTIONS;
-use crate::config::ScenarioConfig;
-use crate::eval::{BaselinePolicy, Policy};
-use crate::observation::OBS_DIM;
+use crate::experiment::eval::{BaselinePolicy, Policy};
+use crate::model::action::N_ACTIONS;
+use crate::model::config::ScenarioConfig;
+use crate::model::observation::OBS_DIM;
 use crate::plan::Assumption;
 use coopmerge_algos::lstm::RecurrentQNet;
 use coopmerge_algos::mcts::DpwConfig;

@@ -8,12 +8,12 @@ use super::figures::{self, Format};
 use super::policy::policy_from_file;
 use super::reproduce::{policy_of, PolicyId, ReproduceConfig};
 use super::train::{Algo, RunConfig, CONFIG_FILE, FINAL_EVAL_SEED_OFFSET, POLICY_FILE};
-use crate::config::ScenarioConfig;
-use crate::eval::{
+use crate::experiment::eval::{
     episode_rng, episode_start, record_episode, BaselinePolicy, EpisodeStats, Policy,
 };
-use crate::scenario::DT;
-use crate::scene::SceneFile;
+use crate::model::config::ScenarioConfig;
+use crate::model::scenario::DT;
+use crate::model::scene::SceneFile;
 use std::path::Path;
 
 /// Draw `scene` to `out`: a still of the scene, or for a `.gif` the episode that `rollout`

@@ -18,8 +18,10 @@ use super::train::{
     REPORT_FILE,
 };
 use super::{claim_dir, read_json, stored, write_json};
-use crate::config::ScenarioConfig;
-use crate::eval::{evaluate_baseline, summarise, EpisodeStats, EvalSummary, FilterStats, Policy};
+use crate::experiment::eval::{
+    evaluate_baseline, summarise, EpisodeStats, EvalSummary, FilterStats, Policy,
+};
+use crate::model::config::ScenarioConfig;
 use crate::par::Par;
 use crate::plan::Assumption;
 use coopmerge_algos::checkpoint::write_atomic;
@@ -742,8 +744,8 @@ fn csv(rows: &[Row]) -> String {
 fn figure_episode(
     cfg: &ReproduceConfig,
     out: &Path,
-) -> Result<(PolicyId, u64, Vec<crate::eval::Frame>)> {
-    use crate::eval::{episode_rng, episode_start, record_episode};
+) -> Result<(PolicyId, u64, Vec<crate::experiment::eval::Frame>)> {
+    use crate::experiment::eval::{episode_rng, episode_start, record_episode};
     let policies = cfg.policies()?;
     let p = [
         PolicyId::BeliefRl,
@@ -812,7 +814,7 @@ fn report_figures(cfg: &ReproduceConfig, out: &Path, rows: &[Row]) -> Result<Str
         fp.label(),
         cfg.reproduce.eval_seed
     );
-    let dt = crate::scenario::DT;
+    let dt = crate::model::scenario::DT;
     figures::trajectory(&frames, dt, &title, &out.join("trajectory.png"))?;
     figures::trajectory(&frames, dt, &title, &out.join("trajectory.svg"))?;
     if cfg.reproduce.gif {
@@ -867,7 +869,7 @@ fn report_stage(
             eval_seed: cfg.reproduce.eval_seed,
             machine: &machine,
             rows: serde_json::to_value(&rows)?,
-            scenario: crate::config::SCENARIO_ID,
+            scenario: crate::model::config::SCENARIO_ID,
             seeds: cfg.reproduce.seeds,
             stage_wall_s_this_invocation: timings.iter().map(|(k, v)| (k.as_str(), *v)).collect(),
             train_steps: cfg.train.steps,

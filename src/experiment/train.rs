@@ -10,9 +10,9 @@ use super::observer::Observer;
 use super::overrides::tree_of;
 use super::policy::{policy_from_safetensors, ObsMode};
 use super::{claim_dir, Claim};
-use crate::config::ScenarioConfig;
-use crate::eval::{evaluate_baseline, summarise, EvalSummary};
-use crate::learn::MergeVecEnv;
+use crate::experiment::eval::{evaluate_baseline, summarise, EvalSummary};
+use crate::experiment::learn::MergeVecEnv;
+use crate::model::config::ScenarioConfig;
 use crate::par::Par;
 use coopmerge_algos::backend::{BackendKind, DeviceKind};
 use coopmerge_algos::checkpoint::{write_atomic, CheckpointError};
@@ -224,7 +224,7 @@ impl RunConfig {
             .unwrap_or(0);
         PathBuf::from(format!(
             "runs/{}__{}__{}__seed{}__{now}",
-            crate::config::SCENARIO_ID,
+            crate::model::config::SCENARIO_ID,
             self.train.algo.name(),
             self.train.obs.name(),
             self.train.seed
@@ -673,7 +673,7 @@ pub fn train_run(
         eval,
         eval_seed,
         obs: t.obs,
-        scenario: crate::config::SCENARIO_ID,
+        scenario: crate::model::config::SCENARIO_ID,
         train_seconds_this_session: train_s,
     };
     write_atomic(

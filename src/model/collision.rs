@@ -2,7 +2,7 @@
 //! separating-axis test of two 4.0 x 1.8 m oriented rectangles with strict inequalities, so that
 //! touching counts as a collision. Main-lane cars are never tested against each other.
 
-use crate::geometry::{CAR_LENGTH, CAR_WIDTH, MERGE_LANE_HEADING};
+use crate::model::geometry::{CAR_LENGTH, CAR_WIDTH, MERGE_LANE_HEADING};
 
 const HALF_LENGTH: f64 = CAR_LENGTH / 2.0;
 const HALF_WIDTH: f64 = CAR_WIDTH / 2.0;

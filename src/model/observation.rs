@@ -3,7 +3,7 @@
 //! fore_main, rear_main, merge) found with centre distances and the orthogonal projection;
 //! absent neighbours read -3 (cooperation 0). Also the ego part of the inverse mapping (6.3).
 
-use crate::geometry::{
+use crate::model::geometry::{
     dist_to_merge, orthogonal_projection, Lane, MAIN_LANE_LENGTH, MAIN_LANE_VMAX, MERGE_LANE_LENGTH,
 };
 

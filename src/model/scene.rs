@@ -7,10 +7,10 @@
 //!  "observe_cooperation":false}
 //! ```
 
-use crate::action::{EGO_MAX_ACCELERATION, EGO_MAX_DECELERATION};
-use crate::config::MAX_CARS;
-use crate::geometry::{Lane, MERGE_LANE_LENGTH, ROAD_END};
-use crate::scenario::{Ego, Scenario};
+use crate::model::action::{EGO_MAX_ACCELERATION, EGO_MAX_DECELERATION};
+use crate::model::config::MAX_CARS;
+use crate::model::geometry::{Lane, MERGE_LANE_LENGTH, ROAD_END};
+use crate::model::scenario::{Ego, Scenario};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

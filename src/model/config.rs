@@ -125,7 +125,7 @@ pub struct ScenarioConfig {
     /// belief over the drivers' cooperation levels in the observation (belief RL); none when
     /// absent (`[belief]` table in TOML)
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub belief: Option<crate::belief::BeliefConfig>,
+    pub belief: Option<BeliefConfig>,
 }
 
 impl Default for ScenarioConfig {
@@ -294,6 +294,83 @@ impl ScenarioConfig {
     /// The resolved configuration as TOML.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a ScenarioConfig always serialises")
+    }
+}
+
+// The belief options are scenario options (the `[belief]` table); the filters that use them
+// live in `crate::belief`, which depends on this module and not the other way round.
+
+/// How the belief enters the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BeliefEncoding {
+    /// θ (or the grid posterior mean) of each present neighbour in its own cooperation slot of
+    /// the spec 6.2 layout (6, 9, 12, 15); absent neighbours 0. The paper's belief input.
+    Probability,
+    /// The reference code's input (spec 7.5): 1{θ > 0.5} in the permuted slots front 6,
+    /// merge 9, fore_main 12, rear_main 15; a slot whose neighbour is absent keeps its base
+    /// value, which leaks the true level when `observe_cooperation` is on.
+    Reference,
+    /// The belief is tracked but not written into the observation.
+    None,
+}
+
+/// Which filter tracks the belief.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FilterKind {
+    /// the reference filter over c ∈ {0, 1}
+    Binary,
+    /// a posterior over `grid_points` evenly spaced levels on [0, 1]
+    Grid,
+}
+
+/// Belief options of the env (`[belief]` in a scenario config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BeliefConfig {
+    pub encoding: BeliefEncoding,
+    pub filter: FilterKind,
+    /// number of cooperation levels of the grid filter, evenly spaced on [0, 1]
+    pub grid_points: usize,
+}
+
+impl Default for BeliefConfig {
+    fn default() -> Self {
+        BeliefConfig {
+            encoding: BeliefEncoding::Probability,
+            filter: FilterKind::Binary,
+            grid_points: 11,
+        }
+    }
+}
+
+/// The `--belief` choices of the CLI (serde names `probability`, `reference`, `grid`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BeliefMode {
+    /// binary filter, probability encoding (the paper's belief RL)
+    Probability,
+    /// binary filter, the reference code's encoding
+    Reference,
+    /// grid filter, posterior mean in the probability encoding
+    Grid,
+}
+
+impl BeliefMode {
+    pub fn config(self) -> BeliefConfig {
+        let d = BeliefConfig::default();
+        match self {
+            BeliefMode::Probability => d,
+            BeliefMode::Reference => BeliefConfig {
+                encoding: BeliefEncoding::Reference,
+                ..d
+            },
+            BeliefMode::Grid => BeliefConfig {
+                filter: FilterKind::Grid,
+                ..d
+            },
+        }
     }
 }
 

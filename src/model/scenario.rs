@@ -6,12 +6,12 @@
 //! A `Scenario` is `Copy` and holds no heap memory, so planners can clone it cheaply; it carries
 //! the episode's hidden driver parameters (cooperation level, desired speed) with the state.
 
-use crate::action::{action_map, is_valid};
-use crate::cidm::{cidm_accelerations_sorted, sort_by_position, EgoView};
-use crate::collision::vehicles_collide;
-use crate::config::{Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, MAX_CARS};
-use crate::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
-use crate::observation::{features_raw, neighbours_sorted, normalise, OBS_DIM};
+use crate::model::action::{action_map, is_valid};
+use crate::model::cidm::{cidm_accelerations_sorted, sort_by_position, EgoView};
+use crate::model::collision::vehicles_collide;
+use crate::model::config::{Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, MAX_CARS};
+use crate::model::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
+use crate::model::observation::{features_raw, neighbours_sorted, normalise, OBS_DIM};
 use rand::RngExt;
 use rand_distr::{Distribution, Normal};
 
@@ -367,7 +367,7 @@ impl Scenario {
         stream: &mut crate::rng::Rng,
         sc: &mut Scenario,
     ) -> u32 {
-        const _: () = assert!(crate::cidm::MERGE_GATE > 0.0);
+        const _: () = assert!(crate::model::cidm::MERGE_GATE > 0.0);
         // Drawn from a local copy, written back at the end: behind the `&mut`, the stream's
         // state went to memory and back at every draw.
         let mut local = stream.clone();
@@ -546,7 +546,7 @@ impl Scenario {
         // Every car is on y = 0, so |dy| = |ego y| for all of them, and the pre-filter's bound
         // holds for |dy| as for |dx| (the broad phase is symmetric): on most of the ramp no
         // car can be hit at all.
-        if ego.1.abs() > crate::collision::PREFILTER_DX {
+        if ego.1.abs() > crate::model::collision::PREFILTER_DX {
             return false;
         }
         // The |dx| pre-filter of `vehicles_collide`, inlined here and taken over every car
@@ -554,7 +554,7 @@ impl Scenario {
         let mut near: u32 = 0;
         for k in 0..self.n_cars {
             let dx = global_pose(Lane::Main, self.car_s[k]).0 - ego.0;
-            near |= ((dx.abs() <= crate::collision::PREFILTER_DX) as u32) << k;
+            near |= ((dx.abs() <= crate::model::collision::PREFILTER_DX) as u32) << k;
         }
         while near != 0 {
             let k = near.trailing_zeros() as usize;

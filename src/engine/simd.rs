@@ -9,17 +9,17 @@
 //! `vminpd` whose result is exactly that select's, `at_least` and `at_most`). Absent cars are
 //! stored at s = +inf, which no search, leader test or collision can pick.
 
-use crate::cidm::{
+use crate::model::cidm::{
     COMFORTABLE_DECELERATION, DYNAMIC_DENOMINATOR, MAX_ACCELERATION, MAX_DECELERATION, MERGE_GATE,
     MIN_GAP, TIME_HEADWAY,
 };
-use crate::config::{NegativeGap, MAX_CARS};
-use crate::geometry::{
+use crate::model::config::{NegativeGap, MAX_CARS};
+use crate::model::geometry::{
     CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, MERGE_LANE_LENGTH, MERGE_LANE_START,
     RING_LENGTH, ROAD_END, WRAP_S,
 };
-use crate::observation::{ABSENT, NORMALISERS, OBS_DIM};
-use crate::scenario::DT;
+use crate::model::observation::{ABSENT, NORMALISERS, OBS_DIM};
+use crate::model::scenario::DT;
 use std::mem::MaybeUninit;
 use wide::{f32x4, f64x4, i64x4, u32x4};
 
@@ -706,7 +706,7 @@ pub fn advance_ego(main: F, s: F, ds: F) -> (F, F) {
 /// instructions outside its loops.
 #[inline(always)]
 pub fn action_map(previous: F, actions: [u8; LANES]) -> F {
-    use crate::action::{EGO_MAX_ACCELERATION, EGO_MAX_DECELERATION, FIXED, JERKS, STEPS};
+    use crate::model::action::{EGO_MAX_ACCELERATION, EGO_MAX_DECELERATION, FIXED, JERKS, STEPS};
     let index = actions.map(|a| a as usize & 7);
     let jerk = F::new(index.map(|i| JERKS[i]));
     let step = F::new(index.map(|i| f64::from_bits(STEPS[i])));
@@ -747,7 +747,7 @@ pub fn ego_x(main: F, s: F) -> (F, F) {
 pub fn main_lane_reach(ey: F) -> F {
     (sp(0.0) - ey)
         .abs()
-        .simd_le(sp(crate::collision::PREFILTER_DX))
+        .simd_le(sp(crate::model::collision::PREFILTER_DX))
 }
 
 /// Bitmask (bit = lane) of the scenarios where car `s_car` passes the collision pre-filter
@@ -760,7 +760,7 @@ pub fn main_lane_reach(ey: F) -> F {
 #[inline(always)]
 pub fn collision_candidates(ex: F, reach: F, s_car: F) -> u32 {
     let dx = (s_car - sp(MAIN_LANE_LENGTH)) - ex;
-    (dx.abs().simd_le(sp(crate::collision::PREFILTER_DX)) & reach).to_bitmask()
+    (dx.abs().simd_le(sp(crate::model::collision::PREFILTER_DX)) & reach).to_bitmask()
 }
 
 /// Twin of `observation::features_raw`: the raw 15 features of 4 scenarios, one row per slot.
@@ -909,7 +909,7 @@ pub fn squared_distance(a: &[F; OBS_DIM], b: &[F; OBS_DIM]) -> F {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Lane;
+    use crate::model::geometry::Lane;
 
     /// Edge values of the bounds' neighbourhoods: NaN, both zeros, both infinities, the bounds
     /// and their neighbours.
@@ -934,7 +934,7 @@ mod tests {
     fn clamp_acceleration_gives_the_scalar_clamps_bits_at_the_edges() {
         for x in EDGES {
             let got = clamp_acceleration(sp(x)).to_array();
-            let want = crate::cidm::clamp_acceleration(x);
+            let want = crate::model::cidm::clamp_acceleration(x);
             for lane in got {
                 assert_eq!(lane.to_bits(), want.to_bits(), "clamp of {x:e}");
             }
@@ -965,7 +965,7 @@ mod tests {
         for v in EDGES {
             for a in EDGES {
                 let (ds, v_new) = kinematics(sp(v), sp(a));
-                let (want_ds, want_v) = crate::scenario::kinematics(v, a);
+                let (want_ds, want_v) = crate::model::scenario::kinematics(v, a);
                 assert_eq!(
                     ds.to_array()[0].to_bits(),
                     want_ds.to_bits(),
@@ -1002,8 +1002,9 @@ mod tests {
             for ds in steps {
                 // At a = 0 the move is v * dt = ds (dt = 0.5 s), so the moves reach the edges.
                 let (v, acc) = (2.0 * ds, 0.0);
-                let (want_ds, want_v) = crate::scenario::kinematics(v, acc);
-                let want_s = crate::scenario::wrap(crate::scenario::advance_main(s, want_ds));
+                let (want_ds, want_v) = crate::model::scenario::kinematics(v, acc);
+                let want_s =
+                    crate::model::scenario::wrap(crate::model::scenario::advance_main(s, want_ds));
                 let (mut sv, mut vv, mut av) = ([sp(s)], [sp(v)], [sp(0.0)]);
                 propagate_cars(&mut sv, &mut vv, &mut av, &[sp(acc)]);
                 let present = s < f64::INFINITY;
@@ -1028,7 +1029,7 @@ mod tests {
             f64::NAN,
         ] {
             for lane in [Lane::Main, Lane::Merge] {
-                let mut sc = crate::scenario::Scenario::empty();
+                let mut sc = crate::model::scenario::Scenario::empty();
                 sc.ego.lane = lane;
                 sc.ego.s = s;
                 let main = if lane == Lane::Main {
@@ -1054,7 +1055,7 @@ mod tests {
                 ];
                 let got = action_map(sp(previous), actions).to_array();
                 for (l, &a) in actions.iter().enumerate() {
-                    let want = crate::action::action_map(previous, a);
+                    let want = crate::model::action::action_map(previous, a);
                     assert_eq!(got[l].to_bits(), want.to_bits(), "{previous:e}, action {a}");
                 }
             }

@@ -2,8 +2,8 @@
 //! cooperative C-IDM yielding rule (5.3, 5.4). Scalar reference; `simd.rs` holds the f64x4 twin,
 //! and the two agree bit for bit because both use the same IEEE operations in the same order.
 
-use crate::config::{NegativeGap, MAX_CARS};
-use crate::geometry::{CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, RING_LENGTH};
+use crate::model::config::{NegativeGap, MAX_CARS};
+use crate::model::geometry::{CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, RING_LENGTH};
 
 /// minimum gap s₀, m
 pub const MIN_GAP: f64 = 2.0;

@@ -5,15 +5,15 @@
 //! (`Chunk::burn_in_step`, spec 8.1), and the rare exact collision test runs the scalar broad phase and
 //! separating-axis test on the lanes whose pre-filter fired. `step` allocates nothing.
 
-use crate::action::KEEP;
 use crate::belief::{likelihood_of, Evidence, GUESSED_DESIRED_SPEED};
-use crate::collision::vehicles_collide;
-use crate::config::{ScenarioConfig, MAX_CARS};
-use crate::geometry::{global_pose, Lane};
-use crate::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
-use crate::observation::OBS_DIM;
-use crate::scenario::{Ego, Scenario, StepOutcome};
-use crate::simd::{self, EgoX4, F, LANES};
+use crate::engine::simd::{self, EgoX4, F, LANES};
+use crate::model::action::KEEP;
+use crate::model::collision::vehicles_collide;
+use crate::model::config::{ScenarioConfig, MAX_CARS};
+use crate::model::geometry::{global_pose, Lane};
+use crate::model::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
+use crate::model::observation::OBS_DIM;
+use crate::model::scenario::{Ego, Scenario, StepOutcome};
 
 /// Four scenarios in SIMD layout, cars in *road order*: in each lane the present cars fill slots
 /// `0..n`, and the car in slot k + 1 (slot 0 after the last one) is the next car ahead along the

@@ -2,8 +2,8 @@
 //! same-step autoreset, actions 0..=6 mapped to the spec's 1..=7, plus running counts of how
 //! the episodes ended for training logs.
 
-use crate::config::ScenarioConfig;
-use crate::observation::OBS_DIM;
+use crate::model::config::ScenarioConfig;
+use crate::model::observation::OBS_DIM;
 use crate::par::Par;
 use crate::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
 use coopmerge_algos::env::{EnvBatch, EnvError};
@@ -101,7 +101,7 @@ impl coopmerge_algos::env::VecEnv for MergeVecEnv {
         OBS_DIM
     }
     fn n_actions(&self) -> usize {
-        crate::action::N_ACTIONS
+        crate::model::action::N_ACTIONS
     }
     fn reset(&mut self, seed: u64, out: &mut EnvBatch) -> Result<(), EnvError> {
         self.env.reset(seed, &mut self.batch)?;

@@ -3,14 +3,14 @@
 //! episodes, with Wilson intervals for rates and t intervals for means. Episode e starts from
 //! stream (seed, e), so the result is the same for any thread count.
 
-use crate::action::{KEEP, N_ACTIONS};
 use crate::belief::Belief;
-use crate::config::{ScenarioConfig, MAX_CARS};
-use crate::observation::{neighbours_sorted, OBS_DIM};
+use crate::model::action::{KEEP, N_ACTIONS};
+use crate::model::config::{ScenarioConfig, MAX_CARS};
+use crate::model::observation::{neighbours_sorted, OBS_DIM};
+use crate::model::scenario::Scenario;
 use crate::par::Par;
 use crate::plan::MergeModel;
 use crate::rng::{stream, Domain};
-use crate::scenario::Scenario;
 use coopmerge_algos::mcts::Dpw;
 use coopmerge_algos::stats::{mean_interval, wilson_interval, Z95};
 use rand::RngExt;
