@@ -7,6 +7,7 @@
 
 use coopmerge::engine::batch::Chunk;
 use coopmerge::engine::simd::{self, EgoX4, F, LANES};
+use coopmerge::model::cidm::Cars;
 use coopmerge::model::cidm::{cidm_accelerations, cidm_accelerations_sorted, EgoView};
 use coopmerge::model::config::{ScenarioConfig, MAX_CARS};
 use coopmerge::model::scenario::Scenario;
@@ -118,10 +119,12 @@ fn cidm_kernel(c: &mut Criterion) {
                         s: sc.ego.s,
                         v: sc.ego.v,
                     },
-                    &sc.car_s()[..n],
-                    &sc.car_v[..n],
-                    &sc.cooperation[..n],
-                    &sc.desired_speed[..n],
+                    Cars::new(
+                        &sc.car_s()[..n],
+                        &sc.car_v[..n],
+                        &sc.cooperation[..n],
+                        &sc.desired_speed[..n],
+                    ),
                     Default::default(),
                     &mut out[..n],
                 );
@@ -139,10 +142,12 @@ fn cidm_kernel(c: &mut Criterion) {
                     v: ch.ego_v,
                     main: ch.ego_main,
                 },
-                &ch.car_s()[..n_max],
-                &ch.car_v()[..n_max],
-                &ch.cooperation()[..n_max],
-                &ch.desired_speed()[..n_max],
+                Cars::new(
+                    &ch.car_s()[..n_max],
+                    &ch.car_v()[..n_max],
+                    &ch.cooperation()[..n_max],
+                    &ch.desired_speed()[..n_max],
+                ),
                 Default::default(),
                 &mut out[..n_max],
             );
@@ -159,10 +164,12 @@ fn cidm_kernel(c: &mut Criterion) {
                         s: sc.ego.s,
                         v: sc.ego.v,
                     },
-                    &sc.car_s()[..n],
-                    &sc.car_v[..n],
-                    &sc.cooperation[..n],
-                    &sc.desired_speed[..n],
+                    Cars::new(
+                        &sc.car_s()[..n],
+                        &sc.car_v[..n],
+                        &sc.cooperation[..n],
+                        &sc.desired_speed[..n],
+                    ),
                     &sc.order()[..n],
                     Default::default(),
                     &mut out[..n],
@@ -181,10 +188,12 @@ fn cidm_kernel(c: &mut Criterion) {
                     v: ch.ego_v,
                     main: ch.ego_main,
                 },
-                &ch.car_s()[..n_max],
-                &ch.car_v()[..n_max],
-                &ch.cooperation()[..n_max],
-                &ch.desired_speed()[..n_max],
+                Cars::new(
+                    &ch.car_s()[..n_max],
+                    &ch.car_v()[..n_max],
+                    &ch.cooperation()[..n_max],
+                    &ch.desired_speed()[..n_max],
+                ),
                 Default::default(),
                 &mut out[..n_max],
                 &mut idm[..n_max],
@@ -209,10 +218,12 @@ fn cidm_kernel(c: &mut Criterion) {
                     v: ch.ego_v,
                     main: ch.ego_main,
                 },
-                &ch.car_s()[..n_max],
-                &ch.car_v()[..n_max],
-                &ch.cooperation()[..n_max],
-                &ch.desired_speed()[..n_max],
+                Cars::new(
+                    &ch.car_s()[..n_max],
+                    &ch.car_v()[..n_max],
+                    &ch.cooperation()[..n_max],
+                    &ch.desired_speed()[..n_max],
+                ),
                 Default::default(),
                 &mut out[..n_max],
                 &mut idm[..n_max],

@@ -3,6 +3,7 @@
 //! ego's global x forward, +1 at the goal, else -1 on a collision), and the planning baselines'
 //! model assumptions (spec 10.4).
 
+use crate::model::action::action_of_index;
 use crate::model::config::ScenarioConfig;
 use crate::model::geometry::global_pose;
 use crate::model::scenario::Scenario;
@@ -72,7 +73,7 @@ impl GenerativeModel for MergeModel {
 
     fn step_in_place(&self, next: &mut Scenario, a: usize, _rng: &mut Xoshiro256PlusPlus) -> f64 {
         let x0 = global_pose(next.ego.lane, next.ego.s).0;
-        let o = next.step(a as u8 + 1, &self.cfg);
+        let o = next.step(action_of_index(a), &self.cfg);
         let x1 = global_pose(next.ego.lane, next.ego.s).0;
         let progress = if x1 > x0 { PROGRESS_REWARD } else { 0.0 };
         let terminal = if o.goal {

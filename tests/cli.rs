@@ -2,7 +2,7 @@
 //! bench JSON, clear errors on bad files, `--help` everywhere.
 
 mod common;
-use common::{coopmerge, fails_with};
+use common::{coopmerge, fails_with, ok};
 
 fn t3_scene(dir: &std::path::Path) -> std::path::PathBuf {
     let p = dir.join("t3.json");
@@ -607,7 +607,7 @@ fn enum_flags_take_the_config_names_and_list_them_when_wrong() {
         "expected `scalar` or `batch`",
     );
     fails_with(&["train", "--algo", "ppo"], "`dqn`, `ddqn`, `drqn`");
-    let out = coopmerge(&[
+    let out = ok(&[
         "eval",
         "--policy",
         "keep",
@@ -619,11 +619,6 @@ fn enum_flags_take_the_config_names_and_list_them_when_wrong() {
         "3",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(
         (v["min_cars"].as_u64(), v["obs"].as_str()),

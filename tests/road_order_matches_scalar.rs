@@ -6,6 +6,7 @@
 
 use coopmerge::engine::batch::Chunk;
 use coopmerge::engine::simd::{road_order_check, LANES};
+use coopmerge::model::cidm::Cars;
 use coopmerge::model::config::{NegativeGap, ScenarioConfig, MAX_CARS};
 use coopmerge::model::geometry::Lane;
 use coopmerge::model::observation::{neighbours, OBS_DIM};
@@ -251,8 +252,14 @@ fn both_kernels<const EGO: bool>(
         chunk.cooperation(),
         chunk.desired_speed(),
     );
-    let irregular = cidm_accelerations_road_order::<true>(ego, s, v, c, d, gap, a, i);
-    cidm_accelerations_road_order_tie_free::<true, EGO>(ego, s, v, c, d, gap, a_tf, i_tf);
+    let irregular = cidm_accelerations_road_order::<true>(ego, Cars::new(s, v, c, d), gap, a, i);
+    cidm_accelerations_road_order_tie_free::<true, EGO>(
+        ego,
+        Cars::new(s, v, c, d),
+        gap,
+        a_tf,
+        i_tf,
+    );
     (irregular, out)
 }
 

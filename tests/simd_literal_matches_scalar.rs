@@ -4,6 +4,7 @@
 //! equal positions, rounded-distance ties, the ego winning ties, the ring's ends.
 
 use coopmerge::engine::simd::{self, EgoX4, F, LANES};
+use coopmerge::model::cidm::Cars;
 use coopmerge::model::cidm::{cidm_accelerations, EgoView};
 use coopmerge::model::config::{NegativeGap, MAX_CARS};
 use proptest::prelude::*;
@@ -53,17 +54,18 @@ proptest! {
             main: F::new(std::array::from_fn(|l| if scenes[l].1 { f64::from_bits(!0) } else { 0.0 })),
         };
         let (mut acc, mut idm) = (vec![F::ZERO; n_max], vec![F::ZERO; n_max]);
-        simd::cidm_accelerations_and_idm(ego, &s, &v, &c, &vd, neg, &mut acc, &mut idm);
+        simd::cidm_accelerations_and_idm(ego, Cars::new(&s, &v, &c, &vd), neg, &mut acc, &mut idm);
         for (l, sc) in scenes.iter().enumerate() {
             let n = sc.0.len();
             let view = if sc.1 { EgoView::Main { s: ego_s(l), v: sc.3 } } else { EgoView::Merge { s: ego_s(l), v: sc.3 } };
             let col = |f: &dyn Fn(usize, usize) -> f64| (0..n).map(|k| f(l, k)).collect::<Vec<_>>();
             let (vs, cs, vds) = (col(&speed), col(&coop), col(&desired));
             let mut want = vec![0.0; n];
-            cidm_accelerations(view, &sc.0, &vs, &cs, &vds, neg, &mut want);
+            cidm_accelerations(view, Cars::new(&sc.0, &vs, &cs, &vds), neg, &mut want);
             // A driver with c = 0 never yields (spec 5.3 notes): its acceleration is the plain IDM.
             let mut want_idm = vec![0.0; n];
-            cidm_accelerations(view, &sc.0, &vs, &vec![0.0; n], &vds, neg, &mut want_idm);
+            let zeros = vec![0.0; n];
+            cidm_accelerations(view, Cars::new(&sc.0, &vs, &zeros, &vds), neg, &mut want_idm);
             for k in 0..n {
                 prop_assert_eq!(acc[k].as_array()[l].to_bits(), want[k].to_bits(), "lane {} car {}", l, k);
                 prop_assert_eq!(idm[k].as_array()[l].to_bits(), want_idm[k].to_bits(), "lane {} car {}", l, k);

@@ -4,7 +4,7 @@
 //! ties, cars at the ring's ends.
 
 use coopmerge::model::cidm::{
-    cidm_accelerations, cidm_accelerations_sorted, sort_by_position, EgoView,
+    cidm_accelerations, cidm_accelerations_sorted, sort_by_position, Cars, EgoView,
 };
 use coopmerge::model::config::NegativeGap;
 use coopmerge::model::geometry::Lane;
@@ -40,8 +40,8 @@ proptest! {
         let mut order: Vec<u8> = (0..n as u8).rev().collect();
         sort_by_position(&s, &mut order);
         let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
-        cidm_accelerations(ego, &s, &v, &c, &vd, neg, &mut a);
-        cidm_accelerations_sorted(ego, &s, &v, &c, &vd, &order, neg, &mut b);
+        cidm_accelerations(ego, Cars::new(&s, &v, &c, &vd), neg, &mut a);
+        cidm_accelerations_sorted(ego, Cars::new(&s, &v, &c, &vd), &order, neg, &mut b);
         let (ab, bb): (Vec<u64>, Vec<u64>) = (a.iter().map(|x| x.to_bits()).collect(), b.iter().map(|x| x.to_bits()).collect());
         prop_assert_eq!(ab, bb);
     }

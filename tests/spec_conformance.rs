@@ -3,6 +3,7 @@
 //! of runtests T3, and runtests T1 and T2 (12.1).
 
 use coopmerge::model::action::action_map;
+use coopmerge::model::cidm::Cars;
 use coopmerge::model::cidm::{cidm_accelerations, idm_acceleration, EgoView};
 use coopmerge::model::collision::vehicles_collide;
 use coopmerge::model::config::{Cooperation, NegativeGap, ScenarioConfig};
@@ -172,10 +173,7 @@ fn one_car_cidm(car: (f64, f64), ego: (f64, f64), c: f64) -> f64 {
     let mut out = [0.0];
     cidm_accelerations(
         EgoView::Merge { s: ego.0, v: ego.1 },
-        &[car.0],
-        &[car.1],
-        &[c],
-        &[5.0],
+        Cars::new(&[car.0], &[car.1], &[c], &[5.0]),
         NegativeGap::Formula,
         &mut out,
     );
@@ -223,10 +221,7 @@ fn leader_ties_go_to_scene_order_and_ring_rule_spec_5_2() {
     let mut out = [0.0; 3];
     cidm_accelerations(
         EgoView::Absent,
-        &[50.0, 50.0, 10.0],
-        &[5.0, 5.0, 5.0],
-        &[0.0; 3],
-        &[5.0; 3],
+        Cars::new(&[50.0, 50.0, 10.0], &[5.0, 5.0, 5.0], &[0.0; 3], &[5.0; 3]),
         NegativeGap::Brake,
         &mut out,
     );
@@ -235,10 +230,7 @@ fn leader_ties_go_to_scene_order_and_ring_rule_spec_5_2() {
     let mut out = [0.0; 2];
     cidm_accelerations(
         EgoView::Absent,
-        &[140.0, 5.0],
-        &[5.0, 3.0],
-        &[0.0; 2],
-        &[5.0; 2],
+        Cars::new(&[140.0, 5.0], &[5.0, 3.0], &[0.0; 2], &[5.0; 2]),
         NegativeGap::Formula,
         &mut out,
     );
@@ -250,10 +242,7 @@ fn leader_ties_go_to_scene_order_and_ring_rule_spec_5_2() {
     let mut out = [0.0; 1];
     cidm_accelerations(
         EgoView::Main { s: 110.0, v: 2.0 },
-        &[100.0],
-        &[5.0],
-        &[0.0],
-        &[5.0],
+        Cars::new(&[100.0], &[5.0], &[0.0], &[5.0]),
         NegativeGap::Formula,
         &mut out,
     );

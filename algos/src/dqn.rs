@@ -3,6 +3,7 @@
 //! every `train_freq` env steps, a hard target copy every `target_update` env steps, and the
 //! loss. Defaults are the reference's settings (spec 9.1); `double_q` turns Double DQN on.
 
+use crate::argmax::argmax_first;
 use crate::backend::{BackendConfig, BackendError, MlpPair, PairState, Which};
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
@@ -263,12 +264,12 @@ impl Dqn {
         if self.cfg.double_q {
             let q_next_online = self.nets.forward(Which::Online, &self.batch.next_obs, b);
             self.a_star
-                .extend(q_next_online.chunks_exact(na).map(argmax));
+                .extend(q_next_online.chunks_exact(na).map(argmax_first));
         }
         let q_next_target = self.nets.forward(Which::Target, &self.batch.next_obs, b);
         if !self.cfg.double_q {
             self.a_star
-                .extend(q_next_target.chunks_exact(na).map(argmax));
+                .extend(q_next_target.chunks_exact(na).map(argmax_first));
         }
         self.next_value.clear();
         self.next_value.extend(
@@ -457,17 +458,6 @@ impl Dqn {
     }
 }
 
-/// Index of the first maximum (the reference's greedy action).
-pub(crate) fn argmax(q: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &v) in q.iter().enumerate() {
-        if v > q[best] {
-            best = i;
-        }
-    }
-    best
-}
-
 impl Learner for Dqn {
     fn act(&mut self, obs: &[f32], n: usize, explore: bool, actions: &mut [u8]) {
         let eps = if !explore {
@@ -482,7 +472,7 @@ impl Learner for Dqn {
             *a = if eps > 0.0 && self.rng.random::<f64>() < eps {
                 self.rng.random_range(0..self.n_actions) as u8
             } else {
-                argmax(&q[i * self.n_actions..(i + 1) * self.n_actions]) as u8
+                argmax_first(&q[i * self.n_actions..(i + 1) * self.n_actions]) as u8
             };
         }
     }

@@ -11,12 +11,13 @@
 //! both nets unrolled once over o_0..o_T (o_{t+1} continues the state of o_t, where the
 //! reference re-unrolled the o′ sequence from a reset state).
 
+use crate::argmax::argmax_first;
 use crate::backend::{BackendConfig, BackendError, PairState, RecurrentPair, Unroll, Which};
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
 };
-use crate::dqn::{argmax, Exploration};
+use crate::dqn::Exploration;
 use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
@@ -297,9 +298,9 @@ impl Drqn {
                 }
                 let next = &q_tg[(i + b) * na..(i + b + 1) * na];
                 let a_star = if self.cfg.double_q {
-                    argmax(&q_on[(i + b) * na..(i + b + 1) * na])
+                    argmax_first(&q_on[(i + b) * na..(i + b + 1) * na])
                 } else {
-                    argmax(next)
+                    argmax_first(next)
                 };
                 let done = self.batch.terminated[i] as u8 as f32;
                 let y = self.batch.reward[i] + (1.0 - done) * self.cfg.gamma * next[a_star];
@@ -350,7 +351,7 @@ fn greedy_and_advance(
     actions: &mut [u8],
 ) {
     for (i, a) in actions.iter_mut().enumerate() {
-        *a = argmax(&step.q[i * n_actions..(i + 1) * n_actions]) as u8;
+        *a = argmax_first(&step.q[i * n_actions..(i + 1) * n_actions]) as u8;
     }
     h[..step.h.len()].copy_from_slice(step.h);
     c[..step.c.len()].copy_from_slice(step.c);

@@ -8,6 +8,7 @@
 // Index loops over parallel SoA columns read better than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
+pub mod argmax;
 pub mod backend;
 pub mod bench;
 pub mod checkpoint;
@@ -22,6 +23,4 @@ pub mod qnet;
 pub mod replay;
 pub mod seqreplay;
 pub mod stats;
-#[cfg(feature = "tch")]
-pub mod tch_backend;
 pub mod testenv;

@@ -4,6 +4,7 @@
 //! rollouts to the remaining depth, discounted back-ups, and the root action of highest Q. The
 //! tree lives in arenas that are cleared, not freed, between decisions.
 
+use crate::argmax::argmax_first;
 use rand::RngExt;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use std::time::{Duration, Instant};
@@ -158,12 +159,7 @@ impl<M: GenerativeModel> Dpw<M> {
             .iter()
             .map(|a| (a.n, a.q))
             .collect();
-        let mut best = 0;
-        for (i, s) in stats.iter().enumerate() {
-            if s.1 > stats[best].1 {
-                best = i;
-            }
-        }
+        let best = argmax_first(stats.iter().map(|s| s.1));
         (best, stats)
     }
 
@@ -183,7 +179,8 @@ impl<M: GenerativeModel> Dpw<M> {
         }
         let sn = self.snodes[s as usize];
         let first = sn.first_action as usize;
-        // UCB, first maximum by strict >.
+        // UCB, first maximum by strict > over a running best from -inf. Unlike `argmax_first`,
+        // a NaN score in the first place does not stand; kept so, bit for bit.
         let mut best = 0;
         let mut best_score = f64::NEG_INFINITY;
         for a in 0..na {

@@ -163,29 +163,13 @@ impl Mlp {
     /// Index of the first maximal Q-value.
     pub fn greedy(&self, x: &[f64]) -> Result<usize, ModelError> {
         let q = self.forward(x)?;
-        Ok(argmax_first(&q))
+        Ok(crate::argmax::argmax_first(&q))
     }
-}
-
-/// Index of the first maximum (ties go to the lowest index, as Julia's `argmax`).
-pub fn argmax_first(q: &[f64]) -> usize {
-    let mut best = 0;
-    for (i, &v) in q.iter().enumerate() {
-        if v > q[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn argmax_takes_the_first_maximum() {
-        assert_eq!(argmax_first(&[0.0, 2.0, 2.0, 1.0]), 1);
-    }
 
     #[test]
     fn garbage_is_rejected_with_a_clear_error() {

@@ -264,7 +264,7 @@ fn mcts(b: MctsBench) -> Result<()> {
             let t0 = Instant::now();
             let (a, _) = planner.plan(&sc, &mut rng);
             times.push(t0.elapsed().as_secs_f64());
-            let o = sc.step(a as u8 + 1, &cfg);
+            let o = sc.step(coopmerge::model::action::action_of_index(a), &cfg);
             if o.terminated || o.truncated {
                 sc = Scenario::sample(&cfg, &mut env_rng);
             }

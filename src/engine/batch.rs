@@ -8,6 +8,7 @@
 use crate::belief::{likelihood_of, Evidence, GUESSED_DESIRED_SPEED};
 use crate::engine::simd::{self, EgoX4, F, LANES};
 use crate::model::action::KEEP;
+use crate::model::cidm::Cars;
 use crate::model::collision::vehicles_collide;
 use crate::model::config::{ScenarioConfig, MAX_CARS};
 use crate::model::geometry::{global_pose, Lane};
@@ -527,33 +528,26 @@ impl Chunk {
         idm: &mut [F],
     ) {
         let n = self.live_slots(n_max);
-        let (s, v) = (&self.car_s[..n], &self.car_v[..n]);
-        let (c, d) = (&self.cooperation[..n], &self.desired_speed[..n]);
+        let cars = Cars::new(
+            &self.car_s[..n],
+            &self.car_v[..n],
+            &self.cooperation[..n],
+            &self.desired_speed[..n],
+        );
         let (ego, gap) = (self.ego_x4(), cfg.idm_negative_gap);
         let idm_out = if IDM { &mut idm[..n] } else { &mut [] };
         if self.tie_free == (1 << LANES) - 1 {
             simd::cidm_accelerations_road_order_tie_free::<IDM, EGO>(
                 ego,
-                s,
-                v,
-                c,
-                d,
+                cars,
                 gap,
                 &mut acc[..n],
                 idm_out,
             );
             return;
         }
-        let irregular = simd::cidm_accelerations_road_order::<IDM>(
-            ego,
-            s,
-            v,
-            c,
-            d,
-            gap,
-            &mut acc[..n],
-            idm_out,
-        );
+        let irregular =
+            simd::cidm_accelerations_road_order::<IDM>(ego, cars, gap, &mut acc[..n], idm_out);
         if irregular != 0 {
             self.literal_accelerations::<IDM>(irregular, cfg, n, acc, idm);
         }
@@ -605,10 +599,12 @@ impl Chunk {
         let (mut acc_id, mut idm_id) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
         simd::cidm_accelerations_and_idm(
             self.ego_x4(),
-            &by_id.car_s[..n_max],
-            &by_id.car_v[..n_max],
-            &by_id.cooperation[..n_max],
-            &by_id.desired_speed[..n_max],
+            Cars::new(
+                &by_id.car_s[..n_max],
+                &by_id.car_v[..n_max],
+                &by_id.cooperation[..n_max],
+                &by_id.desired_speed[..n_max],
+            ),
             cfg.idm_negative_gap,
             &mut acc_id[..n_max],
             &mut idm_id[..n_max],

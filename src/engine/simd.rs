@@ -10,8 +10,8 @@
 //! stored at s = +inf, which no search, leader test or collision can pick.
 
 use crate::model::cidm::{
-    COMFORTABLE_DECELERATION, DYNAMIC_DENOMINATOR, MAX_ACCELERATION, MAX_DECELERATION, MERGE_GATE,
-    MIN_GAP, TIME_HEADWAY,
+    Cars, COMFORTABLE_DECELERATION, DYNAMIC_DENOMINATOR, MAX_ACCELERATION, MAX_DECELERATION,
+    MERGE_GATE, MIN_GAP, TIME_HEADWAY,
 };
 use crate::model::config::{NegativeGap, MAX_CARS};
 use crate::model::geometry::{
@@ -129,67 +129,33 @@ pub struct EgoX4 {
 }
 
 /// Twin of `cidm::cidm_accelerations` for 4 scenarios; cars `0..n` (absent cars at s = +inf).
-#[allow(clippy::too_many_arguments)]
 #[inline]
-pub fn cidm_accelerations(
-    ego: EgoX4,
-    s: &[F],
-    v: &[F],
-    cooperation: &[F],
-    desired_speed: &[F],
-    negative_gap: NegativeGap,
-    out: &mut [F],
-) {
-    cidm_kernel::<false>(
-        ego,
-        s,
-        v,
-        cooperation,
-        desired_speed,
-        negative_gap,
-        out,
-        &mut [],
-    );
+pub fn cidm_accelerations(ego: EgoX4, cars: Cars<'_, F>, negative_gap: NegativeGap, out: &mut [F]) {
+    cidm_kernel::<false>(ego, cars, negative_gap, out, &mut []);
 }
 
 /// `cidm_accelerations` that also writes each car's plain IDM acceleration to its leader
 /// (what a c = 0 driver takes) into `idm_out`: one leader search serves both.
-#[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn cidm_accelerations_and_idm(
     ego: EgoX4,
-    s: &[F],
-    v: &[F],
-    cooperation: &[F],
-    desired_speed: &[F],
+    cars: Cars<'_, F>,
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
 ) {
-    cidm_kernel::<true>(
-        ego,
-        s,
-        v,
-        cooperation,
-        desired_speed,
-        negative_gap,
-        out,
-        idm_out,
-    );
+    cidm_kernel::<true>(ego, cars, negative_gap, out, idm_out);
 }
 
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn cidm_kernel<const IDM: bool>(
     ego: EgoX4,
-    s: &[F],
-    v: &[F],
-    cooperation: &[F],
-    desired_speed: &[F],
+    cars: Cars<'_, F>,
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
 ) {
+    let Cars { s, v, .. } = cars;
     let n = s.len();
     let inf = sp(f64::INFINITY);
     let zero = sp(0.0);
@@ -237,10 +203,7 @@ fn cidm_kernel<const IDM: bool>(
         }
     }
     idm_pass::<IDM>(
-        s,
-        v,
-        cooperation,
-        desired_speed,
+        cars,
         |k| (lead_v[k], gap[k]),
         &merging,
         negative_gap,
@@ -303,13 +266,9 @@ impl MergingX4 {
 /// pass's acceleration kept beside the slot, not with a reload of `out[k]`: `out[k] =
 /// take.select(a, out[k])` compiles to a masked store, `vmaskmovpd`, microcoded on AMD cores.
 /// The two IDMs of a car share their free-road term (v / v_des)⁴, one division.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn idm_pass<const IDM: bool>(
-    s: &[F],
-    v: &[F],
-    cooperation: &[F],
-    desired_speed: &[F],
+    cars: Cars<'_, F>,
     leader: impl Fn(usize) -> (F, F),
     m: &MergingX4,
     negative_gap: NegativeGap,
@@ -318,7 +277,6 @@ fn idm_pass<const IDM: bool>(
 ) {
     // One loop per option, each with the option a constant: matched inside the loop, it cost
     // a test and a branch per IDM.
-    let cars = (s, v, cooperation, desired_speed);
     match negative_gap {
         NegativeGap::Formula => {
             idm_pass_with::<IDM>(cars, leader, m, NegativeGap::Formula, out, idm_out)
@@ -332,7 +290,12 @@ fn idm_pass<const IDM: bool>(
 /// `idm_pass` for one value of `negative_gap`.
 #[inline(always)]
 fn idm_pass_with<const IDM: bool>(
-    (s, v, cooperation, desired_speed): (&[F], &[F], &[F], &[F]),
+    Cars {
+        s,
+        v,
+        cooperation,
+        desired_speed,
+    }: Cars<'_, F>,
     leader: impl Fn(usize) -> (F, F),
     m: &MergingX4,
     negative_gap: NegativeGap,
@@ -414,18 +377,15 @@ fn slot_ahead(x: &[F], s: &[F], k: usize) -> F {
 /// must recompute: two cars at one s, two candidates at one rounded distance, a single car, or
 /// slots that are not in road order (not exactly one fall of s around the ring). `out` and
 /// `idm_out` hold garbage in those lanes.
-#[allow(clippy::too_many_arguments)]
-#[inline]
+#[inline(always)]
 pub fn cidm_accelerations_road_order<const IDM: bool>(
     ego: EgoX4,
-    s: &[F],
-    v: &[F],
-    cooperation: &[F],
-    desired_speed: &[F],
+    cars: Cars<'_, F>,
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
 ) -> u32 {
+    let Cars { s, v, .. } = cars;
     let n = s.len();
     if n == 0 {
         return 0;
@@ -465,10 +425,7 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
     // The IDM in a pass of its own: straight-line arithmetic with few live values, so its
     // divisions overlap across slots without the leader search's registers spilling.
     idm_pass::<IDM>(
-        s,
-        v,
-        cooperation,
-        desired_speed,
+        cars,
         |k| (lead_v[k], gap[k]),
         &merging,
         negative_gap,
@@ -493,18 +450,15 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
 /// main lane (in the burn-in of spec 8.1 it is on the ramp below the 20 m gate, and the cars
 /// cannot see it at all), and the kernel skips the ego's leader tests, as it does with `EGO`
 /// when no lane's ego is on the main lane.
-#[allow(clippy::too_many_arguments)]
-#[inline]
+#[inline(always)]
 pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
     ego: EgoX4,
-    s: &[F],
-    v: &[F],
-    cooperation: &[F],
-    desired_speed: &[F],
+    cars: Cars<'_, F>,
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
 ) {
+    let Cars { s, v, .. } = cars;
     let n = s.len();
     if n == 0 {
         return;
@@ -547,10 +501,7 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
     // One pass per case, each with its leader a constant closure.
     if sees_ego {
         idm_pass::<IDM>(
-            s,
-            v,
-            cooperation,
-            desired_speed,
+            cars,
             |k| leader(k, true),
             &merging,
             negative_gap,
@@ -559,10 +510,7 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
         );
     } else {
         idm_pass::<IDM>(
-            s,
-            v,
-            cooperation,
-            desired_speed,
+            cars,
             |k| leader(k, false),
             &merging,
             negative_gap,

@@ -4,7 +4,7 @@
 //! stream (seed, e), so the result is the same for any thread count.
 
 use crate::belief::Belief;
-use crate::model::action::{KEEP, N_ACTIONS};
+use crate::model::action::{action_of_index, KEEP, N_ACTIONS};
 use crate::model::config::{ScenarioConfig, MAX_CARS};
 use crate::model::observation::{neighbours_sorted, OBS_DIM};
 use crate::model::scenario::Scenario;
@@ -184,20 +184,21 @@ fn run_episode_observed(
             Policy::Network(net) => {
                 let obs = observation(&sc, cfg, belief.as_ref());
                 let x: Vec<f64> = obs.iter().map(|&o| o as f64).collect();
-                net.greedy(&x)
-                    .expect("the network's input size was checked against 15") as u8
-                    + 1
+                action_of_index(
+                    net.greedy(&x)
+                        .expect("the network's input size was checked against 15"),
+                )
             }
             Policy::Recurrent(net) => {
                 let obs = observation(&sc, cfg, belief.as_ref());
                 let (h, c, ws) = recurrent.as_mut().expect("built above");
                 let mut a = [0u8];
                 coopmerge_algos::drqn::Drqn::greedy_step(net, &obs, 1, h, c, ws, &mut a);
-                a[0] + 1
+                action_of_index(a[0] as usize)
             }
             Policy::Planner { assumption, .. } => {
                 let p = planner.as_mut().expect("built above");
-                p.plan(&assumption.model_of(&sc), rng).0 as u8 + 1
+                action_of_index(p.plan(&assumption.model_of(&sc), rng).0)
             }
         };
         let prev = sc;

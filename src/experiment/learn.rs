@@ -2,6 +2,7 @@
 //! same-step autoreset, actions 0..=6 mapped to the spec's 1..=7, plus running counts of how
 //! the episodes ended for training logs.
 
+use crate::model::action::action_of_index;
 use crate::model::config::ScenarioConfig;
 use crate::model::observation::OBS_DIM;
 use crate::par::Par;
@@ -113,7 +114,7 @@ impl coopmerge_algos::env::VecEnv for MergeVecEnv {
     }
     fn step(&mut self, actions: &[u8], out: &mut EnvBatch) -> Result<(), EnvError> {
         for (a, &x) in self.actions.iter_mut().zip(actions) {
-            *a = x + 1;
+            *a = action_of_index(x as usize);
         }
         self.env.step(&self.actions, &mut self.batch)?;
         let b = &self.batch;

@@ -9,12 +9,27 @@
 //! - [`policy`]: observation modes, Q-network files and policies by name;
 //! - [`evaluate`]: one policy on seeded episodes with the paper's metrics (spec 11.4);
 //! - [`train`]: a training run directory, with checkpoints, resume and the curriculum (spec 8.3, 9);
+//! - [`paper`]: the paper's table: its policies, labels and published values (spec 11.1);
 //! - [`reproduce`]: the paper's experiment (spec 11) with its table and figures;
 //! - [`ablation`]: a grid of (algorithm x observation x seed) runs;
 //! - [`figures`] (feature `figures`): the paper's figures and top-down renders.
 //!
 //! Every file is written atomically, and every stage that finished is kept: rerunning a call on
 //! the same directory resumes it.
+//!
+//! ```no_run
+//! use coopmerge::experiment::overrides::Sources;
+//! use coopmerge::experiment::reproduce::{reproduce, ReproduceConfig};
+//! use coopmerge::experiment::Silent;
+//! # fn main() -> coopmerge::experiment::Result<()> {
+//! // `coopmerge reproduce --quick --set reproduce.eval_episodes=100 --out runs/my-repro`:
+//! let sets = vec!["reproduce.eval_episodes=100".to_string()];
+//! let cfg = ReproduceConfig::resolve(&Sources { sets: &sets, ..Sources::default() }, true)?;
+//! let summary = reproduce(&cfg, "runs/my-repro".as_ref(), "my script", &Silent)?;
+//! println!("{}", summary.table); // the rows are in summary.rows and runs/my-repro/results.csv
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod ablation;
 pub mod error;
@@ -25,6 +40,7 @@ pub mod figures;
 pub mod learn;
 pub mod observer;
 pub mod overrides;
+pub mod paper;
 pub mod policy;
 #[cfg(feature = "figures")]
 pub mod render;

@@ -62,16 +62,6 @@ impl ObsMode {
     }
 }
 
-impl std::str::FromStr for ObsMode {
-    type Err = ExperimentError;
-    fn from_str(s: &str) -> Result<Self> {
-        ObsMode::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .with_context(|| format!("unknown observation `{s}`; expected plain, fo or belief"))
-    }
-}
-
 /// A Q-network policy from safetensors bytes: a feed-forward MLP (`l1.weight`, `l1.bias`, ...)
 /// or a recurrent one (`lstm.weight_ih`, `lstm.weight_hh`, `lstm.bias`, then `l1.*`, ...),
 /// checked against merge-v0's 15 inputs and 7 actions.
@@ -178,17 +168,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn observation_names_round_trip_and_unknown_ones_are_refused() {
+    fn observation_names_are_the_config_names() {
         for m in ObsMode::ALL {
-            assert_eq!(m.name().parse::<ObsMode>().unwrap(), m);
             assert_eq!(
                 toml::Value::try_from(m).unwrap().as_str(),
                 Some(m.name()),
                 "the config name is the serde name"
             );
         }
-        let e = "full".parse::<ObsMode>().unwrap_err().to_string();
-        assert!(e.contains("plain, fo or belief"), "{e}");
     }
 
     #[test]

@@ -5,8 +5,9 @@
 
 use super::error::{bail, ensure, Context, Result};
 use super::figures::{self, Format};
+use super::paper::PolicyId;
 use super::policy::policy_from_file;
-use super::reproduce::{policy_of, PolicyId, ReproduceConfig};
+use super::reproduce::{policy_of, ReproduceConfig};
 use super::train::{Algo, RunConfig, CONFIG_FILE, FINAL_EVAL_SEED_OFFSET, POLICY_FILE};
 use crate::experiment::eval::{
     episode_rng, episode_start, record_episode, BaselinePolicy, EpisodeStats, Policy,

@@ -57,16 +57,6 @@ impl Algo {
     }
 }
 
-impl std::str::FromStr for Algo {
-    type Err = ExperimentError;
-    fn from_str(s: &str) -> Result<Self> {
-        Algo::ALL
-            .into_iter()
-            .find(|a| a.name() == s)
-            .with_context(|| format!("unknown algorithm `{s}`; expected dqn, ddqn or drqn"))
-    }
-}
-
 /// One curriculum stage: `steps` env steps with episodes of `min_cars`..=`max_cars` cars.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -709,4 +699,17 @@ pub fn train_or_resume(run: &RunConfig, dir: &Path, label: &str, obs: &dyn Obser
         report.env_steps, report.train_seconds_this_session
     ));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn algorithm_names_are_the_config_names() {
+        // Run directories (`ALGO-OBS-seedK`, `merge-v0__ALGO__OBS__...`) are named by these.
+        for a in Algo::ALL {
+            assert_eq!(toml::Value::try_from(a).unwrap().as_str(), Some(a.name()));
+        }
+    }
 }

@@ -30,6 +30,22 @@ pub(crate) const FIXED: [f64; 8] = [0.0, EGO_MAX_DECELERATION, 0.0, 0.0, 0.0, 0.
 /// The "keep acceleration" action.
 pub const KEEP: u8 = 4;
 
+/// The action number (1..=7, the reference's and the env's numbering) of a 0-based index (the
+/// numbering of `coopmerge-algos`' learners and planners, and of Q-value columns): the one
+/// place where the two numberings meet.
+#[inline]
+pub const fn action_of_index(index: usize) -> u8 {
+    debug_assert!(index < N_ACTIONS);
+    index as u8 + 1
+}
+
+/// The 0-based index of action number `action` (1..=7); `action_of_index`'s inverse.
+#[inline]
+pub const fn index_of_action(action: u8) -> usize {
+    debug_assert!(action >= 1 && action as usize <= N_ACTIONS);
+    action as usize - 1
+}
+
 /// `true` for an action number in 1..=7.
 #[inline]
 pub fn is_valid(action: u8) -> bool {
@@ -52,6 +68,17 @@ pub fn action_map(previous: f64, action: u8) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_two_numberings_meet_in_one_place() {
+        for i in 0..N_ACTIONS {
+            let a = action_of_index(i);
+            assert!(is_valid(a));
+            assert_eq!(index_of_action(a), i);
+            assert_eq!(ACTION_NAMES[index_of_action(a)], ACTION_NAMES[i]);
+        }
+        assert_eq!(action_of_index(3), KEEP);
+    }
 
     /// Spec 3.1 as first written here, with branches: the oracle of the branch-free map.
     fn action_map_by_cases(previous: f64, action: u8) -> f64 {

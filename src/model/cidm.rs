@@ -5,6 +5,46 @@
 use crate::model::config::{NegativeGap, MAX_CARS};
 use crate::model::geometry::{CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, RING_LENGTH};
 
+/// The main-lane cars' columns that the driver model reads, car k at index k of each: position
+/// s along the main lane (m), speed v (m/s), cooperation level c in [0, 1], desired speed
+/// (m/s). `T` is `f64` for the scalar engine and `simd::F` (one scenario per lane, absent cars
+/// at s = +inf) for the batch engine, so a kernel and its scalar twin take the same view.
+#[derive(Debug, Clone, Copy)]
+pub struct Cars<'a, T> {
+    pub s: &'a [T],
+    pub v: &'a [T],
+    pub cooperation: &'a [T],
+    pub desired_speed: &'a [T],
+}
+
+impl<'a, T> Cars<'a, T> {
+    /// The view of four columns of one length.
+    #[inline]
+    pub fn new(s: &'a [T], v: &'a [T], cooperation: &'a [T], desired_speed: &'a [T]) -> Self {
+        debug_assert!(
+            v.len() == s.len() && cooperation.len() == s.len() && desired_speed.len() == s.len(),
+            "the car columns differ in length"
+        );
+        Cars {
+            s,
+            v,
+            cooperation,
+            desired_speed,
+        }
+    }
+
+    /// Number of cars (slots for the batch engine).
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.s.len()
+    }
+
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.s.is_empty()
+    }
+}
+
 /// minimum gap s₀, m
 pub const MIN_GAP: f64 = 2.0;
 /// time headway T, s
@@ -78,13 +118,16 @@ pub enum EgoView {
 /// car k's acceleration.
 pub fn cidm_accelerations(
     ego: EgoView,
-    s: &[f64],
-    v: &[f64],
-    cooperation: &[f64],
-    desired_speed: &[f64],
+    cars: Cars<'_, f64>,
     negative_gap: NegativeGap,
     out: &mut [f64],
 ) {
+    let Cars {
+        s,
+        v,
+        cooperation,
+        desired_speed,
+    } = cars;
     let n = s.len();
     debug_assert!(
         v.len() == n && cooperation.len() == n && desired_speed.len() == n && out.len() >= n
@@ -208,17 +251,19 @@ pub fn sort_by_position(s: &[f64], order: &mut [u8]) {
 /// candidate in sorted order, and every candidate with that same rounded d follows it
 /// contiguously; among those the lowest scene index wins, as with the literal strict `<` scan.
 /// The ego (scene index 0) wins every tie.
-#[allow(clippy::too_many_arguments)]
 pub fn cidm_accelerations_sorted(
     ego: EgoView,
-    s: &[f64],
-    v: &[f64],
-    cooperation: &[f64],
-    desired_speed: &[f64],
+    cars: Cars<'_, f64>,
     order: &[u8],
     negative_gap: NegativeGap,
     out: &mut [f64],
 ) {
+    let Cars {
+        s,
+        v,
+        cooperation,
+        desired_speed,
+    } = cars;
     let n = s.len();
     debug_assert_eq!(order.len(), n);
     let (ring_s, ring_v) = match (ego, order.first()) {

@@ -7,7 +7,7 @@
 //! the episode's hidden driver parameters (cooperation level, desired speed) with the state.
 
 use crate::model::action::{action_map, is_valid};
-use crate::model::cidm::{cidm_accelerations_sorted, sort_by_position, EgoView};
+use crate::model::cidm::{cidm_accelerations_sorted, sort_by_position, Cars, EgoView};
 use crate::model::collision::vehicles_collide;
 use crate::model::config::{Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, MAX_CARS};
 use crate::model::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
@@ -469,6 +469,17 @@ impl Scenario {
         }
     }
 
+    /// The main-lane cars' columns as the driver model reads them (car k at index k).
+    pub fn cars(&self) -> Cars<'_, f64> {
+        let n = self.n_cars;
+        Cars::new(
+            &self.car_s[..n],
+            &self.car_v[..n],
+            &self.cooperation[..n],
+            &self.desired_speed[..n],
+        )
+    }
+
     /// The C-IDM accelerations every car would take from the current scene (spec 5), with the
     /// ego as it is now.
     pub fn accelerations(&self, negative_gap: NegativeGap) -> [f64; MAX_CARS] {
@@ -477,10 +488,7 @@ impl Scenario {
         let mut acc = [0.0; MAX_CARS];
         cidm_accelerations_sorted(
             self.ego_view(),
-            &self.car_s[..n],
-            &self.car_v[..n],
-            &self.cooperation[..n],
-            &self.desired_speed[..n],
+            self.cars(),
             &order[..n],
             negative_gap,
             &mut acc[..n],
@@ -494,10 +502,7 @@ impl Scenario {
         let mut acc = [0.0; MAX_CARS];
         cidm_accelerations_sorted(
             ego,
-            &self.car_s[..n],
-            &self.car_v[..n],
-            &self.cooperation[..n],
-            &self.desired_speed[..n],
+            self.cars(),
             &self.order[..n],
             negative_gap,
             &mut acc[..n],

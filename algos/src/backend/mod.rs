@@ -8,6 +8,11 @@
 //! trained them. The loss and the target stay in the learner (dqn.rs, drqn.rs): a backend
 //! gives Q-values, takes the loss's derivative with respect to them, and applies Adam.
 
+// The libtorch twin of the native pairs: a child module, so that it shares this seam's types
+// (configs, errors, the state of a pair) without an import cycle between two siblings.
+#[cfg(feature = "tch")]
+pub mod libtorch;
+
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace as LstmWorkspace};
 use crate::qnet::{side_by_side, Adam, QNet, QNetConfig, Workspace};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -178,7 +183,7 @@ fn clip_norm(grad: &mut [f32], max: Option<f32>) {
 pub enum MlpPair {
     Native(Box<NativeMlpPair>),
     #[cfg(feature = "tch")]
-    Tch(Box<crate::tch_backend::TchMlpPair>),
+    Tch(Box<libtorch::TchMlpPair>),
 }
 
 pub struct NativeMlpPair {
@@ -208,7 +213,7 @@ impl MlpPair {
                 })))
             }
             #[cfg(feature = "tch")]
-            BackendKind::Tch => Ok(MlpPair::Tch(Box::new(crate::tch_backend::TchMlpPair::new(
+            BackendKind::Tch => Ok(MlpPair::Tch(Box::new(libtorch::TchMlpPair::new(
                 &net, adam, backend,
             )?))),
             #[cfg(not(feature = "tch"))]
@@ -389,7 +394,7 @@ pub struct Unroll<'a> {
 pub enum RecurrentPair {
     Native(Box<NativeRecurrentPair>),
     #[cfg(feature = "tch")]
-    Tch(Box<crate::tch_backend::TchRecurrentPair>),
+    Tch(Box<libtorch::TchRecurrentPair>),
 }
 
 pub struct NativeRecurrentPair {
@@ -445,7 +450,7 @@ impl RecurrentPair {
             }
             #[cfg(feature = "tch")]
             BackendKind::Tch => Ok(RecurrentPair::Tch(Box::new(
-                crate::tch_backend::TchRecurrentPair::new(&net, adam, backend)?,
+                libtorch::TchRecurrentPair::new(&net, adam, backend)?,
             ))),
             #[cfg(not(feature = "tch"))]
             BackendKind::Tch => {

@@ -6,9 +6,7 @@
 //! then biases; LSTM W_x, W_h, b, then the head), so a layer is a view of it, the gradient is
 //! one tensor, a target copy is one `copy_`, and checkpoints are the native backend's files.
 
-use crate::backend::{
-    AdamConfig, BackendConfig, BackendError, DeviceKind, PairState, Unroll, Which,
-};
+use super::{AdamConfig, BackendConfig, BackendError, DeviceKind, PairState, Unroll, Which};
 use crate::lstm::{RecurrentQNet, RecurrentShape};
 use crate::qnet::QNet;
 use tch::{Device, Kind, Tensor};
