@@ -34,7 +34,8 @@ fn decision(c: &mut Criterion) {
             },
         ),
     ] {
-        let mut planner = Dpw::new(MergeModel { cfg: cfg.clone() }, DpwConfig::default());
+        let mut planner =
+            Dpw::new(MergeModel { cfg: cfg.clone() }, DpwConfig::default()).expect("defaults");
         let mut rng = stream(4, 0, Domain::Policy);
         let models: Vec<Scenario> = roots.iter().map(|s| assumption.model_of(s)).collect();
         let mut k = 0;

@@ -625,3 +625,12 @@ fn enum_flags_take_the_config_names_and_list_them_when_wrong() {
         (Some(5), Some("fo"))
     );
 }
+
+#[test]
+fn a_seed_beyond_toml_integers_is_refused_by_name_not_wrapped() {
+    // 2^63: `as i64` once turned it into -2^63.
+    fails_with(
+        &["train", "--seed", "9223372036854775808", "--steps", "10"],
+        "--seed 9223372036854775808: at most 9223372036854775807",
+    );
+}

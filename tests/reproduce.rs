@@ -200,3 +200,43 @@ fn render_draws_a_scene_as_png_svg_and_gif_and_refuses_other_formats() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"));
 }
+
+#[test]
+fn a_planner_row_under_a_wall_clock_budget_is_evaluated_again_not_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    let budget = [
+        "--set",
+        "reproduce.policies=[\"mcts-fo\"]",
+        "--set",
+        "mcts.budget_ms=1",
+        "--set",
+        "reproduce.gif=false",
+    ];
+    let first = reproduce(&out, &budget);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let again = reproduce(&out, &budget);
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(err.contains("not reproducible: evaluated again"), "{err}");
+    assert!(!err.contains("finished earlier, kept"), "{err}");
+    // Without the budget the same row is kept on a second call.
+    let out2 = dir.path().join("iterations");
+    let plain = [
+        "--set",
+        "reproduce.policies=[\"mcts-fo\"]",
+        "--set",
+        "reproduce.gif=false",
+    ];
+    assert!(reproduce(&out2, &plain).status.success());
+    let kept = reproduce(&out2, &plain);
+    assert!(String::from_utf8_lossy(&kept.stderr).contains("mcts-fo: finished earlier, kept"));
+}

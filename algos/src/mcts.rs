@@ -56,6 +56,65 @@ impl Default for DpwConfig {
     }
 }
 
+/// A planner setting outside its range, named.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("planner setting `{field}` = {value}: {allowed}")]
+pub struct DpwConfigError {
+    pub field: &'static str,
+    pub value: String,
+    pub allowed: &'static str,
+}
+
+impl DpwConfig {
+    /// Check every setting. An exploration constant of 0 is refused: the UCB of an unvisited
+    /// action is then 0 x inf = NaN, which never wins a comparison, so such actions were never
+    /// tried.
+    pub fn validate(&self) -> Result<(), DpwConfigError> {
+        let bad = |field, value: String, allowed| {
+            Err(DpwConfigError {
+                field,
+                value,
+                allowed,
+            })
+        };
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if self.depth == 0 {
+            return bad("depth", "0".into(), "must be at least 1");
+        }
+        if self.iterations == 0 {
+            return bad("iterations", "0".into(), "must be at least 1");
+        }
+        if !positive(self.exploration) {
+            return bad(
+                "exploration",
+                self.exploration.to_string(),
+                "must be a positive finite number (0 makes an unvisited action's UCB NaN)",
+            );
+        }
+        if !positive(self.k_state) {
+            return bad(
+                "k_state",
+                self.k_state.to_string(),
+                "must be a positive finite number",
+            );
+        }
+        if !(self.alpha_state.is_finite() && (0.0..=1.0).contains(&self.alpha_state)) {
+            return bad(
+                "alpha_state",
+                self.alpha_state.to_string(),
+                "must be in [0, 1]",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma", self.gamma.to_string(), "must be in [0, 1]");
+        }
+        if self.max_time.is_some_and(|t| t.is_zero()) {
+            return bad("max_time", "0".into(), "must be positive when set");
+        }
+        Ok(())
+    }
+}
+
 /// Whether an (s, a) node with `children` sampled successors and `n` visits samples a new one.
 #[inline]
 pub fn widen(children: usize, n: u32, k: f64, alpha: f64) -> bool {
@@ -110,15 +169,17 @@ pub struct Dpw<M: GenerativeModel> {
 const NONE: u32 = u32::MAX;
 
 impl<M: GenerativeModel> Dpw<M> {
-    pub fn new(model: M, cfg: DpwConfig) -> Self {
-        Dpw {
+    /// A planner over `model`, its settings checked (`DpwConfig::validate`).
+    pub fn new(model: M, cfg: DpwConfig) -> Result<Self, DpwConfigError> {
+        cfg.validate()?;
+        Ok(Dpw {
             cfg,
             model,
             states: Vec::new(),
             snodes: Vec::new(),
             anodes: Vec::new(),
             children: Vec::new(),
-        }
+        })
     }
 
     fn add_state(&mut self, s: M::State) -> u32 {
@@ -270,6 +331,75 @@ mod tests {
     }
 
     #[test]
+    fn zero_exploration_and_other_bad_settings_are_refused_by_name() {
+        for (cfg, field) in [
+            (
+                DpwConfig {
+                    exploration: 0.0,
+                    ..DpwConfig::default()
+                },
+                "exploration",
+            ),
+            (
+                DpwConfig {
+                    exploration: f64::NAN,
+                    ..DpwConfig::default()
+                },
+                "exploration",
+            ),
+            (
+                DpwConfig {
+                    depth: 0,
+                    ..DpwConfig::default()
+                },
+                "depth",
+            ),
+            (
+                DpwConfig {
+                    iterations: 0,
+                    ..DpwConfig::default()
+                },
+                "iterations",
+            ),
+            (
+                DpwConfig {
+                    k_state: -1.0,
+                    ..DpwConfig::default()
+                },
+                "k_state",
+            ),
+            (
+                DpwConfig {
+                    alpha_state: 1.5,
+                    ..DpwConfig::default()
+                },
+                "alpha_state",
+            ),
+            (
+                DpwConfig {
+                    gamma: 1.01,
+                    ..DpwConfig::default()
+                },
+                "gamma",
+            ),
+            (
+                DpwConfig {
+                    max_time: Some(Duration::ZERO),
+                    ..DpwConfig::default()
+                },
+                "max_time",
+            ),
+        ] {
+            let e = Dpw::new(Line, cfg).err().expect("refused");
+            assert_eq!(e.field, field, "{e}");
+            assert!(e.to_string().contains(field), "{e}");
+        }
+        // What the refusal prevents: with c = 0 an unvisited action scores NaN, never a max.
+        assert!(ucb(0.0, 0, 2, 0.0).is_nan());
+        DpwConfig::default().validate().unwrap();
+    }
+
+    #[test]
     fn ucb_treatment_of_unvisited_actions() {
         assert_eq!(ucb(0.0, 0, 0, 1.0), 0.0);
         assert_eq!(ucb(0.3, 0, 1, 1.0), 0.3);
@@ -314,7 +444,8 @@ mod tests {
                 depth: 10,
                 ..DpwConfig::default()
             },
-        );
+        )
+        .unwrap();
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
         for start in 1..4 {
             let (a, stats) = p.plan(&start, &mut rng);
@@ -324,7 +455,7 @@ mod tests {
 
     #[test]
     fn planning_is_deterministic_given_the_rng() {
-        let mut p = Dpw::new(Line, DpwConfig::default());
+        let mut p = Dpw::new(Line, DpwConfig::default()).unwrap();
         let a = p.plan(&3, &mut Xoshiro256PlusPlus::seed_from_u64(9));
         let b = p.plan(&3, &mut Xoshiro256PlusPlus::seed_from_u64(9));
         assert_eq!(a, b);

@@ -1,5 +1,7 @@
 //! A DQN or DRQN update allocates nothing once its buffers exist (the learner issues' requirement),
-//! checked with a counting global allocator around a run of updates.
+//! checked with a counting global allocator around a run of updates. The counter is global, so
+//! the tests take turns (`ONE_AT_A_TIME`): libtest runs them on parallel threads, and one test's
+//! warm-up allocations used to land in the other's measured window.
 
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
 use coopmerge_algos::env::EnvBatch;
@@ -28,8 +30,17 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// Held for the whole of each test, so that no other test allocates inside a measured window.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn alone() -> std::sync::MutexGuard<'static, ()> {
+    // A test that failed while holding the lock poisons it; the others still measure exactly.
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn updates_and_greedy_actions_do_not_allocate() {
+    let _alone = alone();
     let cfg = DqnConfig {
         buffer_size: 2000,
         train_start: 0,
@@ -73,6 +84,7 @@ fn updates_and_greedy_actions_do_not_allocate() {
 
 #[test]
 fn drqn_updates_and_actions_do_not_allocate() {
+    let _alone = alone();
     use coopmerge_algos::drqn::{Drqn, DrqnConfig};
     let cfg = DrqnConfig {
         buffer_size: 500,

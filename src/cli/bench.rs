@@ -253,9 +253,11 @@ fn mcts(b: MctsBench) -> Result<()> {
         depth: b.depth,
         ..DpwConfig::default()
     };
+    dpw.validate()?;
     // Each worker plans along its own seeded episodes and reports its decision times.
     let work = |w: usize| -> Vec<f64> {
-        let mut planner = Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone());
+        let mut planner =
+            Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone()).expect("checked above");
         let mut env_rng = stream(1, w as u64, Domain::Scenario);
         let mut rng = stream(1, w as u64, Domain::Policy);
         let mut sc = Scenario::sample(&cfg, &mut env_rng);

@@ -96,6 +96,19 @@ impl ScenarioArgs {
     }
 }
 
+/// A numeric flag as the TOML integer of its config key. TOML's integers are 64-bit signed, so
+/// a value above `i64::MAX` is refused by name rather than wrapped (`as i64` made a seed of
+/// 2^63 the seed -2^63, and the config then failed to read back).
+pub fn toml_int(flag: &str, x: u64) -> Result<toml::Value> {
+    let v = i64::try_from(x).map_err(|_| {
+        anyhow::anyhow!(
+            "{flag} {x}: at most {} (config values are TOML integers)",
+            i64::MAX
+        )
+    })?;
+    Ok(toml::Value::Integer(v))
+}
+
 /// The command as typed, recorded in run directories.
 pub fn command_line() -> String {
     std::env::args().collect::<Vec<_>>().join(" ")

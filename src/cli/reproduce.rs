@@ -33,14 +33,16 @@ pub struct ReproduceArgs {
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
-    let int = |x: usize| toml::Value::Integer(x as i64);
+    let int = super::toml_int;
     let flags = [
-        a.seeds.map(|k| ("reproduce.seeds", int(k))),
-        a.threads.map(|t| ("reproduce.threads", int(t))),
+        a.seeds
+            .map(|k| Ok(("reproduce.seeds", int("--seeds", k as u64)?))),
+        a.threads
+            .map(|t| Ok(("reproduce.threads", int("--threads", t as u64)?))),
     ];
     let sources = Sources {
         file: a.config.as_deref(),
-        values: flags.into_iter().flatten().collect(),
+        values: flags.into_iter().flatten().collect::<Result<_>>()?,
         sets: &a.set,
     };
     let cfg = ReproduceConfig::resolve(&sources, a.quick)?;

@@ -63,24 +63,31 @@ impl TrainArgs {
     /// The run config: the defaults, `--config`, the flags, then `--set`; `--traffic` and
     /// `--belief` last.
     fn resolve(&self) -> Result<RunConfig> {
-        let int = |x: u64| toml::Value::Integer(x as i64);
+        let int = super::toml_int;
         let flags = [
-            self.algo.map(|x| ("train.algo", value_of(x))),
-            self.obs.obs.map(|x| ("train.obs", value_of(x))),
-            self.seed.map(|x| ("train.seed", int(x))),
-            self.steps.map(|x| ("train.steps", int(x))),
-            self.envs.map(|x| ("train.envs", int(x as u64))),
-            self.threads.map(|x| ("train.threads", int(x as u64))),
-            self.eval_episodes
-                .map(|x| ("train.final_eval_episodes", int(x as u64))),
-            self.backend.map(|x| ("dqn.backend.kind", value_of(x))),
-            self.backend.map(|x| ("drqn.backend.kind", value_of(x))),
-            self.device.map(|x| ("dqn.backend.device", value_of(x))),
-            self.device.map(|x| ("drqn.backend.device", value_of(x))),
+            self.algo.map(|x| Ok(("train.algo", value_of(x)))),
+            self.obs.obs.map(|x| Ok(("train.obs", value_of(x)))),
+            self.seed.map(|x| Ok(("train.seed", int("--seed", x)?))),
+            self.steps.map(|x| Ok(("train.steps", int("--steps", x)?))),
+            self.envs
+                .map(|x| Ok(("train.envs", int("--envs", x as u64)?))),
+            self.threads
+                .map(|x| Ok(("train.threads", int("--threads", x as u64)?))),
+            self.eval_episodes.map(|x| {
+                Ok((
+                    "train.final_eval_episodes",
+                    int("--eval-episodes", x as u64)?,
+                ))
+            }),
+            self.backend.map(|x| Ok(("dqn.backend.kind", value_of(x)))),
+            self.backend.map(|x| Ok(("drqn.backend.kind", value_of(x)))),
+            self.device.map(|x| Ok(("dqn.backend.device", value_of(x)))),
+            self.device
+                .map(|x| Ok(("drqn.backend.device", value_of(x)))),
         ];
         let sources = Sources {
             file: self.config.as_deref(),
-            values: flags.into_iter().flatten().collect(),
+            values: flags.into_iter().flatten().collect::<Result<_>>()?,
             sets: &self.set,
         };
         let mut cfg: RunConfig = sources.resolve(RunConfig::defaults_tree(), "run config")?;
@@ -105,6 +112,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
             train::train(&cfg, &dir, &command, &Console)?
         }
     };
-    println!("{}", serde_json::to_string(&report)?);
+    println!("{}", report.json());
     Ok(())
 }

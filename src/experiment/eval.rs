@@ -161,7 +161,11 @@ fn run_episode_observed(
     let mut ret = 0.0;
     let mut belief = cfg.belief.as_ref().map(Belief::new);
     let mut planner = match policy {
-        Policy::Planner { dpw, .. } => Some(Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone())),
+        Policy::Planner { dpw, .. } => Some(
+            Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone()).expect(
+                "planner settings are checked (DpwConfig::validate) where a Policy::Planner is made",
+            ),
+        ),
         _ => None,
     };
     let mut seen = [0u32; MAX_CARS];

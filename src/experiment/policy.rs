@@ -154,10 +154,10 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
                 planner.iterations > 0 && planner.depth > 0,
                 "--iterations and --depth must be at least 1"
             );
-            Policy::Planner {
-                assumption,
-                dpw: planner.dpw(),
-            }
+            let dpw = planner.dpw();
+            dpw.validate()
+                .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+            Policy::Planner { assumption, dpw }
         }
         path => policy_from_file(Path::new(path)).with_context(|| format!("--policy {path}"))?,
     })

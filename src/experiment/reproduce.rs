@@ -9,7 +9,7 @@
 //! `eval/NAME[-seedK].json` per-episode outcomes); a stage whose result is there is not redone,
 //! so an interrupted `reproduce` resumes where it stopped (a training from its checkpoint).
 
-use super::error::{ensure, Context, Result};
+use super::error::{ensure, Context, ExperimentError, Result};
 use super::observer::Observer;
 use super::overrides::Sources;
 pub use super::paper::PolicyId;
@@ -228,6 +228,9 @@ impl ReproduceConfig {
             self.mcts.iterations >= 1 && self.mcts.depth >= 1,
             "mcts.iterations and mcts.depth must be at least 1"
         );
+        self.dpw()
+            .validate()
+            .map_err(|e| ExperimentError::Invalid(format!("mcts: {e}")))?;
         self.scenario.validate().context("scenario")?;
         for p in self
             .policies()?
@@ -424,7 +427,15 @@ fn eval_stage(
         old.eval_seed == cfg.reproduce.eval_seed
             && old.episodes.len() == cfg.reproduce.eval_episodes
     };
-    if stored(&path, same)?.is_some() {
+    // A wall-clock budget per decision makes a planner's result depend on the machine's speed
+    // at the time: such a row is evaluated at every call, never kept as if it were reproducible.
+    let timed = p.learned().is_none() && cfg.mcts.budget_ms > 0;
+    if timed && path.exists() {
+        obs.note(&format!(
+            "{label}: mcts.budget_ms = {} is a wall-clock budget, not reproducible: evaluated again",
+            cfg.mcts.budget_ms
+        ));
+    } else if stored(&path, same)?.is_some() {
         obs.note(&format!("{label}: finished earlier, kept"));
         return Ok(());
     }

@@ -357,8 +357,7 @@ pub const CONFIG_FILE: &str = "config.toml";
 
 const METRICS_HEADER: &str = "env_steps,episodes,charts/episodic_return,rollout/exploration_rate,losses/td_loss,losses/q_values,train/collision_rate,train/timeout_rate,eval/collision_rate,eval/timeout_rate,eval/success_rate,eval/avg_steps,time/env_sps,wall_s\n";
 
-/// What a finished run reports (also `DIR/eval.json`). The fields are in alphabetical order,
-/// the order the report's JSON has always had.
+/// What a finished run reports (also `DIR/eval.json`, written through `TrainReport::json`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TrainReport {
     pub algo: Algo,
@@ -372,6 +371,14 @@ pub struct TrainReport {
     pub scenario: &'static str,
     /// the wall time of the training in the call that finished it
     pub train_seconds_this_session: f64,
+}
+
+impl TrainReport {
+    /// The report as JSON with every object's keys sorted, nested ones included: the layout
+    /// `eval.json` and `coopmerge train`'s output have always had.
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("a report serialises")
+    }
 }
 
 /// The one field of a stored report that later stages read back.
@@ -668,7 +675,7 @@ pub fn train_run(
     };
     write_atomic(
         &dir.join(REPORT_FILE),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
+        serde_json::to_string_pretty(&report.json())?.as_bytes(),
     )?;
     Ok(report)
 }
