@@ -1,9 +1,9 @@
-//! The batch engine: structure-of-arrays state of many `merge-v0` scenarios, four per `f64x4`
-//! chunk (one scenario per SIMD lane), stepped by the kernels of `simd.rs`. It agrees with the
-//! scalar engine (`scenario.rs`) bit for bit in state, rewards, flags and observations; resets
-//! draw from the scalar sampler and burn in four scenarios at a time here
-//! (`Chunk::burn_in_step`, spec 8.1), and the rare exact collision test runs the scalar broad phase and
-//! separating-axis test on the lanes whose pre-filter fired. `step` allocates nothing.
+//! The batch engine: structure-of-arrays state of many `merge-v0` scenarios, four per `f64x4` chunk
+//! (one scenario per SIMD lane), stepped by the kernels of `engine/simd.rs`. It agrees with the
+//! scalar engine (`model/scenario.rs`) bit for bit in state, rewards, flags and observations;
+//! resets draw from the scalar sampler and burn in four scenarios at a time here
+//! (`Chunk::burn_in_step`, spec 8.1), and the rare exact collision test runs the scalar broad phase
+//! and separating-axis test on the lanes whose pre-filter fired. `step` allocates nothing.
 
 use crate::belief::{likelihood_of, Evidence, GUESSED_DESIRED_SPEED};
 use crate::engine::simd::{self, EgoX4, F, LANES};

@@ -1,7 +1,7 @@
 //! SIMD twins of the scalar kernels, over `wide::f64x4` with one scenario per lane (structure of
-//! arrays across 4 scenarios): the IDM and C-IDM of spec 5 (twin of `cidm.rs`), the kinematics
-//! of 2.2-2.3 (twin of `scenario.rs`), the collision pre-filter of 1.4 and the observation of
-//! 6.1-6.2 (twin of `observation.rs`).
+//! arrays across 4 scenarios): the IDM and C-IDM of spec 5 (twin of `model/cidm.rs`), the
+//! kinematics of 2.2-2.3 (twin of `model/scenario.rs`), the collision pre-filter of 1.4 and the
+//! observation of 6.1-6.2 (twin of `model/observation.rs`).
 //!
 //! Bit-for-bit agreement with the scalar reference holds because both sides evaluate the same
 //! expression trees with correctly rounded IEEE operations (no FMA, no reciprocal tricks) and

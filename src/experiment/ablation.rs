@@ -1,5 +1,5 @@
-//! The ablation (`coopmerge ablation`): a grid of (algorithm x observation mode x seed) trainings, each
-//! evaluated greedily on the same seeded episodes, summarised per cell as the mean and 95 %
+//! The ablation (`coopmerge ablation`): a grid of (algorithm x observation mode x seed) trainings,
+//! each evaluated greedily on the same seeded episodes, summarised per cell as the mean and 95 %
 //! interval over seeds. It answers questions like the one `configs/belief-vs-memory.toml` asks:
 //! does an explicit belief input beat implicit recurrent memory (DRQN) on the merge task?
 //!

@@ -1,6 +1,6 @@
 //! Main-lane drivers: the IDM (spec 5.1), leader selection with the ring rule (5.2) and the
-//! cooperative C-IDM yielding rule (5.3, 5.4). Scalar reference; `simd.rs` holds the f64x4 twin,
-//! and the two agree bit for bit because both use the same IEEE operations in the same order.
+//! cooperative C-IDM yielding rule (5.3, 5.4). Scalar reference; `engine/simd.rs` holds the f64x4
+//! twin, and the two agree bit for bit because both use the same IEEE operations in the same order.
 
 use crate::model::config::{NegativeGap, MAX_CARS};
 use crate::model::geometry::{CAR_LENGTH, CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH, RING_LENGTH};
