@@ -243,8 +243,8 @@ fn mcts(b: MctsBench) -> Result<()> {
     use coopmerge_algos::mcts::{Dpw, DpwConfig};
     use rayon::prelude::*;
     anyhow::ensure!(
-        b.decisions > 0 && b.threads > 0 && b.iterations > 0 && b.depth > 0,
-        "--decisions, --threads, --iterations and --depth must be at least 1"
+        b.decisions > 0 && b.threads > 0,
+        "--decisions and --threads must be at least 1"
     );
     let cfg = b.scenario.resolve()?;
     let per_thread = b.decisions.div_ceil(b.threads);
@@ -257,7 +257,7 @@ fn mcts(b: MctsBench) -> Result<()> {
     // Each worker plans along its own seeded episodes and reports its decision times.
     let work = |w: usize| -> Vec<f64> {
         let mut planner =
-            Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone()).expect("checked above");
+            Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone()).expect("validated above");
         let mut env_rng = stream(1, w as u64, Domain::Scenario);
         let mut rng = stream(1, w as u64, Domain::Policy);
         let mut sc = Scenario::sample(&cfg, &mut env_rng);

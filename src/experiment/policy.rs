@@ -150,10 +150,6 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
                     }
                 }
             };
-            ensure!(
-                planner.iterations > 0 && planner.depth > 0,
-                "--iterations and --depth must be at least 1"
-            );
             let dpw = planner.dpw();
             dpw.validate()
                 .map_err(|e| ExperimentError::Invalid(e.to_string()))?;

@@ -224,10 +224,6 @@ impl ReproduceConfig {
             self.quick.steps >= 1 && self.quick.eval_episodes >= 1,
             "quick.steps and quick.eval_episodes must be at least 1"
         );
-        ensure!(
-            self.mcts.iterations >= 1 && self.mcts.depth >= 1,
-            "mcts.iterations and mcts.depth must be at least 1"
-        );
         self.dpw()
             .validate()
             .map_err(|e| ExperimentError::Invalid(format!("mcts: {e}")))?;

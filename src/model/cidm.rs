@@ -32,17 +32,6 @@ impl<'a, T> Cars<'a, T> {
             desired_speed,
         }
     }
-
-    /// Number of cars (slots for the batch engine).
-    #[inline]
-    pub fn len(&self) -> usize {
-        self.s.len()
-    }
-
-    #[inline]
-    pub fn is_empty(&self) -> bool {
-        self.s.is_empty()
-    }
 }
 
 /// minimum gap s₀, m
