@@ -56,7 +56,8 @@ pub fn filled_drqn(mut cfg: DrqnConfig) -> Result<Drqn, BackendError> {
     for k in 0..fill {
         let obs = random_step(&mut rng, &mut out, k % 50 == 49);
         drqn.observe(&obs, &[rng.random_range(0..ACTIONS as u8)], &out);
-        drqn.update();
+        drqn.update()
+            .expect("random transitions of bounded values give a finite loss");
     }
     Ok(drqn)
 }
@@ -65,6 +66,7 @@ pub fn filled_drqn(mut cfg: DrqnConfig) -> Result<Drqn, BackendError> {
 pub fn one_update<L: Learner>(l: &mut L, out: &EnvBatch, obs: &[f32]) -> Option<f32> {
     l.observe(obs, &[3], out);
     l.update()
+        .expect("random transitions of bounded values give a finite loss")
 }
 
 /// Wall time of `n` updates after `warmup` untimed ones, seconds each, sorted.

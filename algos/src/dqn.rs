@@ -10,7 +10,7 @@ use crate::checkpoint::{
     FORMAT_VERSION,
 };
 use crate::env::EnvBatch;
-use crate::learner::{Learner, LearnerMetrics};
+use crate::learner::{Learner, LearnerError, LearnerMetrics};
 use crate::qnet::{huber, QNet, QNetConfig};
 use crate::replay::{
     Batch, PrioritizedConfig, PrioritizedReplay, Replay, ReplayState, Transition, UniformReplay,
@@ -500,7 +500,7 @@ impl Learner for Dqn {
             .count() as u64;
     }
 
-    fn update(&mut self) -> Option<f32> {
+    fn update(&mut self) -> Result<Option<f32>, LearnerError> {
         let mut loss = None;
         // One batch per `train_freq` env steps past the warm-up, however many envs step at once.
         while self.env_steps >= self.cfg.train_start
@@ -508,7 +508,17 @@ impl Learner for Dqn {
         {
             self.trained_until += self.cfg.train_freq;
             if self.trained_until >= self.cfg.train_start {
-                loss = Some(self.train_batch());
+                let l = self.train_batch();
+                if !l.is_finite() {
+                    // Its TD errors went into the priorities too: stop before the next
+                    // checkpoint keeps them.
+                    return Err(LearnerError::NonFinite {
+                        what: "TD loss",
+                        env_steps: self.env_steps,
+                        updates: self.updates,
+                    });
+                }
+                loss = Some(l);
             }
         }
         match self.cfg.target_update_unit {
@@ -527,7 +537,7 @@ impl Learner for Dqn {
                 }
             }
         }
-        loss
+        Ok(loss)
     }
 
     fn episode_start(&mut self, _env: usize) {}

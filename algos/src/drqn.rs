@@ -19,7 +19,7 @@ use crate::checkpoint::{
 };
 use crate::dqn::Exploration;
 use crate::env::EnvBatch;
-use crate::learner::{Learner, LearnerMetrics};
+use crate::learner::{Learner, LearnerError, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
 use crate::qnet::{huber, QNetConfig};
 use crate::seqreplay::{SeqBatch, SeqReplayState, SequenceReplay, StartState, Step};
@@ -430,12 +430,20 @@ impl Learner for Drqn {
         self.env_steps += n as u64;
     }
 
-    fn update(&mut self) -> Option<f32> {
+    fn update(&mut self) -> Result<Option<f32>, LearnerError> {
         let mut loss = None;
         if self.env_steps >= self.cfg.train_start && !self.replay.is_empty() {
             while self.trained_until + self.cfg.train_freq <= self.env_steps {
                 self.trained_until += self.cfg.train_freq;
-                loss = Some(self.train_batch());
+                let l = self.train_batch();
+                if !l.is_finite() {
+                    return Err(LearnerError::NonFinite {
+                        what: "TD loss",
+                        env_steps: self.env_steps,
+                        updates: self.updates,
+                    });
+                }
+                loss = Some(l);
                 self.updates += 1;
             }
         } else {
@@ -448,7 +456,7 @@ impl Learner for Drqn {
         if loss.is_some() {
             self.last_loss = loss;
         }
-        loss
+        Ok(loss)
     }
 
     fn episode_start(&mut self, env: usize) {

@@ -13,7 +13,8 @@ pub trait Learner {
     /// env's outputs (with `final_obs` for the envs whose episode ended).
     fn observe(&mut self, obs: &[f32], actions: &[u8], out: &EnvBatch);
     /// Run the gradient updates due at the current env-step count; the mean loss of the last.
-    fn update(&mut self) -> Option<f32>;
+    /// A non-finite loss or gradient stops the run with an error rather than corrupting it.
+    fn update(&mut self) -> Result<Option<f32>, LearnerError>;
     /// Env `env` starts a new episode. Memoryless learners do nothing; recurrent ones reset
     /// that env's hidden state.
     fn episode_start(&mut self, env: usize);
@@ -29,6 +30,21 @@ pub trait Learner {
     ) -> Result<(), crate::checkpoint::CheckpointError>;
     /// Restore what `save` wrote, into a learner built with the same settings.
     fn load(&mut self, dir: &std::path::Path) -> Result<(), crate::checkpoint::CheckpointError>;
+}
+
+/// Why a learner cannot go on.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LearnerError {
+    #[error(
+        "the learner diverged: non-finite {what} at env step {env_steps} (after {updates} \
+         gradient steps); lower the learning rate or clip the gradient, and resume from the \
+         last checkpoint"
+    )]
+    NonFinite {
+        what: &'static str,
+        env_steps: u64,
+        updates: u64,
+    },
 }
 
 /// Statistics a learner reports (CleanRL-style names in the metrics file).
@@ -108,7 +124,7 @@ impl Trainer {
         learner.act(&self.obs, n, true, &mut self.actions);
         env.step(&self.actions, &mut self.out)?;
         learner.observe(&self.obs, &self.actions, &self.out);
-        self.progress.loss = learner.update().or(self.progress.loss);
+        self.progress.loss = learner.update()?.or(self.progress.loss);
         self.progress.finished_returns.clear();
         for i in 0..n {
             if self.out.has_final_obs[i] {

@@ -1,7 +1,9 @@
 //! Feed-forward Q-networks loaded from external weights (the PyTorch `nn.Linear` layout of the
 //! reference's pretrained policies, spec Appendix B): tensors `l1.weight` [out, in], `l1.bias`
-//! [out], `l2.*`, ... in float32, ReLU between layers, identity output. Forward pass and greedy
-//! action; the trainable native backend (backward, Adam) comes with the DQN learner.
+//! [out], `l2.*`, ... in float32, ReLU between layers, identity output. A hidden layer may be
+//! followed by a LayerNorm (`ln{k}.weight` γ and `ln{k}.bias` β, ε = 1e-5, before the ReLU), as
+//! the PQN learner's networks are. Forward pass and greedy action; the trainable networks are
+//! `qnet` and `lnmlp`.
 
 use safetensors::{Dtype, SafeTensors};
 use std::path::Path;
@@ -37,9 +39,11 @@ pub struct Dense {
     pub outputs: usize,
     pub weight: Vec<f32>,
     pub bias: Vec<f32>,
+    /// the LayerNorm's (γ, β) after this layer, before its ReLU
+    pub norm: Option<(Vec<f32>, Vec<f32>)>,
 }
 
-/// A multilayer perceptron: Dense, ReLU, ..., Dense.
+/// A multilayer perceptron: Dense, [LayerNorm,] ReLU, ..., Dense.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mlp {
     pub layers: Vec<Dense>,
@@ -106,12 +110,37 @@ impl Mlp {
                     expected: format!("[{outputs}]"),
                 });
             }
+            let (gn, bn) = (format!("ln{k}.weight"), format!("ln{k}.bias"));
+            let norm = match (tensor_f32(&st, &gn)?, tensor_f32(&st, &bn)?) {
+                (None, None) => None,
+                (Some((gs, g)), Some((bs, b))) => {
+                    for (name, shape) in [(&gn, gs), (&bn, bs)] {
+                        if shape != [outputs] {
+                            return Err(ModelError::Shape {
+                                name: name.clone(),
+                                shape,
+                                expected: format!("[{outputs}]"),
+                            });
+                        }
+                    }
+                    Some((g, b))
+                }
+                (Some(_), None) => return Err(ModelError::Missing(bn)),
+                (None, Some(_)) => return Err(ModelError::Missing(gn)),
+            };
             layers.push(Dense {
                 inputs,
                 outputs,
                 weight: w,
                 bias: b,
+                norm,
             });
+        }
+        if layers.last().is_some_and(|l| l.norm.is_some()) {
+            return Err(ModelError::Format(format!(
+                "the output layer l{} has a LayerNorm (only hidden layers may)",
+                layers.len()
+            )));
         }
         Ok(Mlp { layers })
     }
@@ -147,15 +176,24 @@ impl Mlp {
             h = (0..layer.outputs)
                 .map(|o| {
                     let row = &layer.weight[o * layer.inputs..(o + 1) * layer.inputs];
-                    let z = layer.bias[o] as f64
-                        + row.iter().zip(&h).map(|(&w, &x)| w as f64 * x).sum::<f64>();
-                    if last {
-                        z
-                    } else {
-                        z.max(0.0)
-                    }
+                    layer.bias[o] as f64
+                        + row.iter().zip(&h).map(|(&w, &x)| w as f64 * x).sum::<f64>()
                 })
                 .collect();
+            if let Some((gamma, beta)) = &layer.norm {
+                let n = h.len() as f64;
+                let mean = h.iter().sum::<f64>() / n;
+                let var = h.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+                let inv = 1.0 / (var + crate::lnmlp::LAYER_NORM_EPS as f64).sqrt();
+                for (k, v) in h.iter_mut().enumerate() {
+                    *v = gamma[k] as f64 * ((*v - mean) * inv) + beta[k] as f64;
+                }
+            }
+            if !last {
+                for v in h.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
         }
         Ok(h)
     }

@@ -59,7 +59,7 @@ fn updates_and_greedy_actions_do_not_allocate() {
             .for_each(|(i, x)| *x = ((i + k) % 7) as f32 / 7.0);
         out.reward[0] = (k % 3) as f32 - 1.0;
         dqn.observe(&obs, &[(k % 7) as u8], &out);
-        dqn.update();
+        dqn.update().unwrap();
         dqn.act(&obs, 1, true, &mut a);
     }
     let before = ALLOCATIONS.load(Ordering::Relaxed);
@@ -70,7 +70,7 @@ fn updates_and_greedy_actions_do_not_allocate() {
     for k in 0..200 {
         out.reward[0] = (k % 3) as f32 - 1.0;
         dqn.observe(&obs, &[(k % 7) as u8], &out);
-        assert!(dqn.update().is_some());
+        assert!(dqn.update().unwrap().is_some());
         dqn.act(&obs, 1, true, &mut a);
     }
     let after = ALLOCATIONS.load(Ordering::Relaxed);
@@ -111,7 +111,7 @@ fn drqn_updates_and_actions_do_not_allocate() {
         out.has_final_obs[0] = end;
         drqn.act(&obs, 1, true, &mut a);
         drqn.observe(&obs, &a, &out);
-        let loss = drqn.update();
+        let loss = drqn.update().unwrap();
         if end {
             drqn.episode_start(0);
         }

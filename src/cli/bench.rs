@@ -1,4 +1,6 @@
-//! `coopmerge bench env`: env-steps per second of either engine, random actions, autoreset on.
+//! `coopmerge bench env|mcts|update|train`: env-steps per second of either engine (random
+//! actions, autoreset on), planner decisions per second, one learner update's time, and the
+//! whole training loop's env-steps per second with the share of each part.
 
 use super::{enum_arg, ScenarioArgs};
 use anyhow::{Context, Result};
@@ -25,6 +27,32 @@ enum BenchWhat {
     Mcts(MctsBench),
     /// Time of one learner update (DQN over an MLP, or DRQN over the LSTM) on a backend
     Update(UpdateBench),
+    /// The whole training loop (acting, env stepping, storing, updates) on merge-v0
+    Train(TrainBenchArgs),
+}
+
+#[derive(Args)]
+struct TrainBenchArgs {
+    /// the learner
+    #[arg(long, value_parser = enum_arg::<coopmerge::experiment::train::Algo>, default_value = "pqn", value_name = "dqn|ddqn|drqn|pqn")]
+    algo: coopmerge::experiment::train::Algo,
+    #[command(flatten)]
+    obs: super::ObsArg,
+    /// parallel envs (default: the algorithm's, 256 for PQN and 8 otherwise)
+    #[arg(long)]
+    envs: Option<usize>,
+    /// env steps to time, after an untimed warm-up of a tenth as many
+    #[arg(long, default_value_t = 3_000_000)]
+    steps: u64,
+    /// threads of the envs and of the learner (results do not depend on it)
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// override a run-config value, e.g. --set pqn.epochs=2 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// print one JSON object
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -150,7 +178,53 @@ pub fn run(a: BenchArgs) -> Result<()> {
         BenchWhat::Env(b) => env(b),
         BenchWhat::Mcts(b) => mcts(b),
         BenchWhat::Update(b) => update(b),
+        BenchWhat::Train(b) => train(b),
     }
+}
+
+fn train(b: TrainBenchArgs) -> Result<()> {
+    use coopmerge::experiment::overrides::{value_of, Sources};
+    use coopmerge::experiment::train::{bench_train, RunConfig};
+    let mut values = vec![
+        ("train.algo", value_of(b.algo)),
+        ("train.steps", super::toml_int("--steps", b.steps)?),
+        (
+            "train.threads",
+            super::toml_int("--threads", b.threads as u64)?,
+        ),
+    ];
+    if let Some(n) = b.envs {
+        values.push(("train.envs", super::toml_int("--envs", n as u64)?));
+    }
+    if let Some(o) = b.obs.obs {
+        values.push(("train.obs", value_of(o)));
+    }
+    let sources = Sources {
+        values,
+        sets: &b.set,
+        ..Sources::default()
+    };
+    let cfg: RunConfig = sources.resolve(RunConfig::defaults_tree(), "run config")?;
+    let r = bench_train(&cfg)?;
+    if b.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "{} ({}), {} envs, {} thread(s): {:.0} k env-steps/s over {} env steps ({} updates); acting {:.0} %, envs {:.0} %, storing {:.0} %, updates {:.0} %",
+            r.algo.label(),
+            r.obs.name(),
+            r.envs,
+            r.threads,
+            r.env_steps_per_s / 1e3,
+            r.env_steps,
+            r.updates,
+            100.0 * r.act_share,
+            100.0 * r.env_share,
+            100.0 * r.observe_share,
+            100.0 * r.update_share
+        );
+    }
+    Ok(())
 }
 
 fn env(b: EnvBench) -> Result<()> {

@@ -12,8 +12,9 @@ use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// dqn, ddqn (Double DQN, the reference's) or drqn (recurrent; the [drqn] table)
-    #[arg(long, value_parser = enum_arg::<Algo>, value_name = "dqn|ddqn|drqn")]
+    /// dqn, ddqn (Double DQN, the reference's), drqn (recurrent; the [drqn] table) or pqn
+    /// (parallel Q-learning on 256 envs unless --envs; the [pqn] table)
+    #[arg(long, value_parser = enum_arg::<Algo>, value_name = "dqn|ddqn|drqn|pqn")]
     algo: Option<Algo>,
     #[command(flatten)]
     obs: ObsArg,

@@ -21,6 +21,7 @@ use crate::par::Par;
 use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::DqnConfig;
 use coopmerge_algos::drqn::DrqnConfig;
+use coopmerge_algos::pqn::PqnConfig;
 use coopmerge_algos::stats::mean_interval;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -95,6 +96,7 @@ pub struct AblationConfig {
     pub train: TrainSettings,
     pub dqn: DqnConfig,
     pub drqn: DrqnConfig,
+    pub pqn: PqnConfig,
     pub scenario: ScenarioConfig,
 }
 
@@ -126,6 +128,7 @@ impl AblationConfig {
             },
             dqn: self.dqn.clone(),
             drqn: self.drqn.clone(),
+            pqn: self.pqn.clone(),
             scenario: self.scenario.clone(),
         };
         run.finish()

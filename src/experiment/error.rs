@@ -30,6 +30,8 @@ pub enum ExperimentError {
     #[error(transparent)]
     Backend(#[from] coopmerge_algos::backend::BackendError),
     #[error(transparent)]
+    Pqn(#[from] coopmerge_algos::pqn::PqnConfigError),
+    #[error(transparent)]
     TomlRead(#[from] toml::de::Error),
     #[error(transparent)]
     TomlWrite(#[from] toml::ser::Error),

@@ -103,6 +103,7 @@ fn run_policy(
         let obs = cfg.train.obs.paper_label();
         let label = match cfg.train.algo {
             Algo::Drqn => format!("DRQN, {obs}"),
+            Algo::Pqn => format!("PQN, {obs}"),
             _ => obs.to_string(),
         };
         // The seed of the run's own final evaluation.

@@ -138,6 +138,8 @@ impl Default for ReproduceConfig {
         let train = TrainSettings {
             algo: Algo::Ddqn,
             steps: 3_000_000,
+            // The reference's 8 envs, written out as configs/paper.toml has them.
+            envs: Some(Algo::Ddqn.default_envs()),
             final_eval_episodes: 0,
             curriculum: vec![
                 Stage {
@@ -249,6 +251,7 @@ impl ReproduceConfig {
             },
             dqn: self.dqn.clone(),
             drqn: Default::default(),
+            pqn: Default::default(),
             scenario: self.scenario.clone(),
         };
         cfg.finish()

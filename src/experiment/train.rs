@@ -19,7 +19,8 @@ use coopmerge_algos::checkpoint::{write_atomic, CheckpointError};
 use coopmerge_algos::dqn::{Dqn, DqnConfig};
 use coopmerge_algos::drqn::{Drqn, DrqnConfig};
 use coopmerge_algos::env::{EnvBatch, VecEnv as _};
-use coopmerge_algos::learner::{Learner, LearnerMetrics, TrainProgress, Trainer};
+use coopmerge_algos::learner::{Learner, LearnerError, LearnerMetrics, TrainProgress, Trainer};
+use coopmerge_algos::pqn::{Pqn, PqnConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -33,17 +34,21 @@ pub enum Algo {
     Ddqn,
     /// recurrent DRQN (LSTM, sequence replay, Double-Q targets; the `[drqn]` table)
     Drqn,
+    /// parallel Q-learning over many envs (LayerNorm MLP, Q(λ) rollouts, no replay and no
+    /// target network; the `[pqn]` table)
+    Pqn,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 3] = [Algo::Dqn, Algo::Ddqn, Algo::Drqn];
+    pub const ALL: [Algo; 4] = [Algo::Dqn, Algo::Ddqn, Algo::Drqn, Algo::Pqn];
 
-    /// The config name (`dqn`, `ddqn`, `drqn`).
+    /// The config name (`dqn`, `ddqn`, `drqn`, `pqn`).
     pub fn name(self) -> &'static str {
         match self {
             Algo::Dqn => "dqn",
             Algo::Ddqn => "ddqn",
             Algo::Drqn => "drqn",
+            Algo::Pqn => "pqn",
         }
     }
 
@@ -53,9 +58,24 @@ impl Algo {
             Algo::Dqn => "DQN",
             Algo::Ddqn => "Double DQN",
             Algo::Drqn => "DRQN",
+            Algo::Pqn => "PQN",
+        }
+    }
+
+    /// The env count of a run that does not set `train.envs`: the reference's 8 for the
+    /// replay learners (each env step is one transition of the replay, so the count changes
+    /// nothing but the speed), and for PQN the count measured to train fastest on two cores
+    /// (docs/benchmarks.md, "PQN"): its rollouts are envs × `pqn.num_steps` transitions.
+    pub fn default_envs(self) -> usize {
+        match self {
+            Algo::Dqn | Algo::Ddqn | Algo::Drqn => 8,
+            Algo::Pqn => PQN_DEFAULT_ENVS,
         }
     }
 }
+
+/// `train.envs` of a PQN run that does not set it.
+pub const PQN_DEFAULT_ENVS: usize = 256;
 
 /// One curriculum stage: `steps` env steps with episodes of `min_cars`..=`max_cars` cars.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,8 +105,10 @@ pub struct TrainSettings {
     pub obs: ObsMode,
     /// env steps (transitions) to train for
     pub steps: u64,
-    /// parallel environments
-    pub envs: usize,
+    /// parallel environments; unset: the algorithm's default (`Algo::default_envs`: 8 for the
+    /// replay learners, 256 for PQN), which the resolved `config.toml` records
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub envs: Option<usize>,
     pub seed: u64,
     /// env worker threads (results do not depend on it)
     pub threads: usize,
@@ -112,7 +134,7 @@ impl Default for TrainSettings {
             algo: Algo::Ddqn,
             obs: ObsMode::Plain,
             steps: 3_000_000,
-            envs: 8,
+            envs: None,
             seed: 0,
             threads: 1,
             checkpoint_every: 500_000,
@@ -132,6 +154,7 @@ pub struct RunConfig {
     pub train: TrainSettings,
     pub dqn: DqnConfig,
     pub drqn: DrqnConfig,
+    pub pqn: PqnConfig,
     pub scenario: ScenarioConfig,
 }
 
@@ -152,13 +175,29 @@ impl RunConfig {
         self.dqn.double_q = self.train.algo == Algo::Ddqn;
         self.dqn.max_steps = self.train.steps;
         self.drqn.max_steps = self.train.steps;
+        self.pqn.max_steps = self.train.steps;
+        let envs = *self
+            .train
+            .envs
+            .get_or_insert_with(|| self.train.algo.default_envs());
         self.scenario.validate()?;
         let t = &self.train;
         ensure!(t.steps > 0, "train.steps must be at least 1");
         ensure!(
-            t.envs > 0 && t.threads > 0,
+            envs > 0 && t.threads > 0,
             "train.envs and train.threads must be at least 1"
         );
+        if t.algo == Algo::Pqn {
+            self.pqn.validate(envs)?;
+            let native = |b: &coopmerge_algos::backend::BackendConfig| {
+                b.kind == BackendKind::Native && b.device == DeviceKind::Cpu
+            };
+            ensure!(
+                native(&self.dqn.backend) && native(&self.drqn.backend),
+                "PQN runs on the native CPU backend only (--backend/--device, dqn.backend and \
+                 drqn.backend are for the replay learners)"
+            );
+        }
         ensure!(
             self.dqn.batch_size > 0 && self.dqn.train_freq > 0 && self.dqn.target_update > 0,
             "dqn.batch_size, dqn.train_freq and dqn.target_update must be at least 1"
@@ -226,9 +265,11 @@ impl RunConfig {
 enum Agent {
     Dqn(Box<Dqn>),
     Drqn(Box<Drqn>),
+    Pqn(Box<Pqn>),
 }
 
 impl Agent {
+    /// The learner of `cfg` (finished, so `train.envs` is set).
     fn new(cfg: &RunConfig, obs_dim: usize, n_actions: usize) -> Result<Self> {
         let seed = cfg.train.seed;
         Ok(match cfg.train.algo {
@@ -244,6 +285,14 @@ impl Agent {
                 cfg.drqn.clone(),
                 seed,
             )?)),
+            Algo::Pqn => Agent::Pqn(Box::new(Pqn::new(
+                obs_dim,
+                n_actions,
+                cfg.train.envs.expect("a finished config sets train.envs"),
+                cfg.pqn.clone(),
+                seed,
+                cfg.train.threads,
+            )?)),
         })
     }
 
@@ -251,6 +300,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.as_mut(),
             Agent::Drqn(d) => d.as_mut(),
+            Agent::Pqn(d) => d.as_mut(),
         }
     }
 
@@ -258,6 +308,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.as_ref(),
             Agent::Drqn(d) => d.as_ref(),
+            Agent::Pqn(d) => d.as_ref(),
         }
     }
 
@@ -265,6 +316,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.placement(),
             Agent::Drqn(d) => d.placement(),
+            Agent::Pqn(_) => "native".into(),
         }
     }
 
@@ -272,6 +324,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.set_exploration_schedule(origin, span),
             Agent::Drqn(d) => d.set_exploration_schedule(origin, span),
+            Agent::Pqn(d) => d.set_exploration_schedule(origin, span),
         }
     }
 
@@ -279,6 +332,8 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.clear_replay(),
             Agent::Drqn(d) => d.clear_replay(),
+            // No replay: each rollout is learned from once and dropped.
+            Agent::Pqn(_) => {}
         }
     }
 
@@ -287,6 +342,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.online().to_safetensors(),
             Agent::Drqn(d) => d.online().to_safetensors(),
+            Agent::Pqn(d) => d.online().to_safetensors(),
         }
     }
 
@@ -298,6 +354,7 @@ impl Agent {
                 let net = d.online();
                 [net.lstm, net.head.params].concat()
             }
+            Agent::Pqn(d) => d.online().params.clone(),
         }
     }
 
@@ -305,6 +362,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.set_online(p)?,
             Agent::Drqn(d) => d.set_online(p)?,
+            Agent::Pqn(d) => d.set_online(p)?,
         }
         Ok(())
     }
@@ -318,7 +376,7 @@ impl Learner for Agent {
     fn observe(&mut self, obs: &[f32], actions: &[u8], out: &EnvBatch) {
         self.learner().observe(obs, actions, out)
     }
-    fn update(&mut self) -> Option<f32> {
+    fn update(&mut self) -> Result<Option<f32>, LearnerError> {
         self.learner().update()
     }
     fn episode_start(&mut self, env: usize) {
@@ -481,7 +539,8 @@ pub fn train_run(
     obs: &dyn Observer,
 ) -> Result<TrainReport> {
     let t = cfg.train.clone();
-    let mut env = MergeVecEnv::new(cfg.scenario.clone(), t.envs, Par::threads(t.threads))?;
+    let envs = t.envs.unwrap_or(t.algo.default_envs());
+    let mut env = MergeVecEnv::new(cfg.scenario.clone(), envs, Par::threads(t.threads))?;
     let mut agent = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
     let placement = agent.placement();
     if placement != "native" {
@@ -708,9 +767,153 @@ pub fn train_or_resume(run: &RunConfig, dir: &Path, label: &str, obs: &dyn Obser
     Ok(())
 }
 
+/// The training loop's speed (`coopmerge bench train`): env steps per second of the whole
+/// loop and the share of each of its parts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrainBench {
+    pub algo: Algo,
+    pub obs: ObsMode,
+    pub envs: usize,
+    pub threads: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+    pub env_steps_per_s: f64,
+    /// the learner choosing actions (the batched forward and ε-greedy)
+    pub act_share: f64,
+    /// the batch engine stepping the envs
+    pub env_share: f64,
+    /// the learner storing the step (PQN: its rollout, with the bootstrap values)
+    pub observe_share: f64,
+    /// gradient updates (PQN: the Q(λ) targets and the epochs over the rollout)
+    pub update_share: f64,
+    pub updates: u64,
+    /// CPU model and cores
+    pub machine: String,
+}
+
+/// Time `cfg`'s training loop (no checkpoints, logs or evaluations) over `train.steps` env
+/// steps, after a warm-up of a tenth as many that is not timed (buffers grow, replay learners
+/// pass their uniform warm-up).
+pub fn bench_train(cfg: &RunConfig) -> Result<TrainBench> {
+    let mut cfg = cfg.clone();
+    cfg.finish()?;
+    let t = &cfg.train;
+    let envs = t.envs.unwrap_or(t.algo.default_envs());
+    let mut env = MergeVecEnv::new(cfg.scenario.clone(), envs, Par::threads(t.threads))?;
+    let mut agent = Agent::new(&cfg, env.obs_dim(), env.n_actions())?;
+    let learner_error = |e: coopmerge_algos::env::EnvError| ExperimentError::Other(e.to_string());
+    let mut out = EnvBatch::new(envs, env.obs_dim());
+    env.reset(t.seed, &mut out).map_err(learner_error)?;
+    let mut obs = out.obs.clone();
+    let mut actions = vec![0u8; envs];
+    let mut clock = [0.0f64; 4];
+    let warm_up = t.steps / 10;
+    let mut timed_from = None;
+    let start = Instant::now();
+    while agent.env_steps() < warm_up + t.steps {
+        if timed_from.is_none() && agent.env_steps() >= warm_up {
+            timed_from = Some((Instant::now(), agent.env_steps(), agent.metrics().updates));
+            clock = [0.0; 4];
+        }
+        let t0 = Instant::now();
+        agent.act(&obs, envs, true, &mut actions);
+        let t1 = Instant::now();
+        env.step(&actions, &mut out).map_err(learner_error)?;
+        let t2 = Instant::now();
+        agent.observe(&obs, &actions, &out);
+        let t3 = Instant::now();
+        agent
+            .update()
+            .map_err(|e| ExperimentError::Other(e.to_string()))?;
+        let t4 = Instant::now();
+        for (c, (a, b)) in clock
+            .iter_mut()
+            .zip([(t0, t1), (t1, t2), (t2, t3), (t3, t4)])
+        {
+            *c += (b - a).as_secs_f64();
+        }
+        for i in 0..envs {
+            if out.has_final_obs[i] {
+                agent.episode_start(i);
+            }
+        }
+        obs.copy_from_slice(&out.obs);
+    }
+    let (t0, steps0, updates0) = timed_from.unwrap_or((start, 0, 0));
+    let seconds = t0.elapsed().as_secs_f64();
+    let env_steps = agent.env_steps() - steps0;
+    let total: f64 = clock.iter().sum::<f64>().max(1e-12);
+    Ok(TrainBench {
+        algo: t.algo,
+        obs: t.obs,
+        envs,
+        threads: t.threads,
+        env_steps,
+        seconds,
+        env_steps_per_s: env_steps as f64 / seconds,
+        act_share: clock[0] / total,
+        env_share: clock[1] / total,
+        observe_share: clock[2] / total,
+        update_share: clock[3] / total,
+        updates: agent.metrics().updates - updates0,
+        machine: super::machine_info(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_training_benchmark_accounts_for_every_part_of_the_loop() {
+        let mut cfg = RunConfig::default();
+        cfg.train.algo = Algo::Pqn;
+        cfg.train.envs = Some(16);
+        cfg.train.steps = 16 * 64;
+        cfg.pqn.num_steps = 8;
+        cfg.pqn.minibatches = 2;
+        let b = bench_train(&cfg).unwrap();
+        assert_eq!(b.env_steps, 16 * 64);
+        // A tenth of the steps warm up untimed: 64 timed vector steps are 8 rollouts, each
+        // 4 epochs of 2 minibatches.
+        assert_eq!(b.updates, 8 * 4 * 2);
+        let shares = b.act_share + b.env_share + b.observe_share + b.update_share;
+        assert!((shares - 1.0).abs() < 1e-9 && b.update_share > 0.0, "{b:?}");
+    }
+
+    #[test]
+    fn an_unset_env_count_is_the_algorithms_default_and_recorded() {
+        let mut cfg = RunConfig::default();
+        cfg.train.algo = Algo::Pqn;
+        cfg.finish().unwrap();
+        assert_eq!(cfg.train.envs, Some(PQN_DEFAULT_ENVS));
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(text.contains("envs = 256"), "{text}");
+        let mut ddqn = RunConfig::default();
+        ddqn.finish().unwrap();
+        assert_eq!(ddqn.train.envs, Some(8));
+    }
+
+    #[test]
+    fn pqn_settings_that_cannot_run_are_refused_by_name() {
+        let mut cfg = RunConfig::default();
+        cfg.train.algo = Algo::Pqn;
+        cfg.train.envs = Some(3);
+        cfg.pqn.num_steps = 5;
+        let e = cfg.finish().unwrap_err().to_string();
+        assert!(
+            e.contains("pqn.minibatches = 64 does not divide the rollout of 3 envs x 5 steps"),
+            "{e}"
+        );
+        // The same settings are no concern of another learner.
+        cfg.train.algo = Algo::Ddqn;
+        cfg.finish().unwrap();
+        let mut tch = RunConfig::default();
+        tch.train.algo = Algo::Pqn;
+        tch.dqn.backend.kind = BackendKind::Tch;
+        let e = tch.finish().unwrap_err().to_string();
+        assert!(e.contains("PQN runs on the native CPU backend only"), "{e}");
+    }
 
     #[test]
     fn algorithm_names_are_the_config_names() {
