@@ -1,16 +1,21 @@
-//! `coopmerge train --algo pqn`: a parallel Q-learning run writes the same outputs as the replay
-//! learners, its policy (with its LayerNorm tensors) is a valid `eval --policy`, a resumed run
-//! ends with the same network, and `bench train` reports the loop's parts.
+//! `coopmerge train --algo pqn|rpqn`: a parallel Q-learning run writes the same outputs as the
+//! replay learners, its policy (LayerNorm tensors for PQN, LSTM tensors for recurrent PQN) is a
+//! valid `eval --policy`, a resumed run ends with the same network, and `bench train` reports
+//! the loop's parts.
 
 mod common;
 use common::ok;
 
 /// A tiny PQN run: 32 envs, rollouts of 8 steps in 4 minibatches, checkpoints every 1024 steps.
 fn tiny(run: &str, obs: &str, threads: &str) -> Vec<String> {
+    tiny_of("pqn", run, obs, threads)
+}
+
+fn tiny_of(algo: &str, run: &str, obs: &str, threads: &str) -> Vec<String> {
     [
         "train",
         "--algo",
-        "pqn",
+        algo,
         "--obs",
         obs,
         "--steps",
@@ -35,6 +40,46 @@ fn tiny(run: &str, obs: &str, threads: &str) -> Vec<String> {
 }
 
 #[test]
+fn rpqn_train_writes_a_recurrent_policy_that_eval_loads_and_resumes_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut args = tiny_of("rpqn", run.to_str().unwrap(), "plain", "2");
+    args.extend(["--set", "pqn.lstm_hidden=16"].map(String::from));
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        config.contains("algo = \"rpqn\"") && config.contains("lstm_hidden = 16"),
+        "{config}"
+    );
+    let bytes = std::fs::read(run.join("policy.safetensors")).unwrap();
+    let header = String::from_utf8_lossy(&bytes[..bytes.len().min(2000)]).to_string();
+    assert!(
+        header.contains("lstm.weight_ih") && header.contains("l2.bias"),
+        "{header}"
+    );
+    let p = run.join("policy.safetensors");
+    let out = ok(&[
+        "eval",
+        "--policy",
+        p.to_str().unwrap(),
+        "--episodes",
+        "4",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["episodes"], 4);
+    let finished = std::fs::read(&p).unwrap();
+    std::fs::write(run.join("checkpoints/LATEST"), "step-3072").unwrap();
+    std::fs::remove_file(&p).unwrap();
+    ok(&["train", "--resume", run.to_str().unwrap()]);
+    assert_eq!(
+        std::fs::read(&p).unwrap(),
+        finished,
+        "the resumed run ends with the same network"
+    );
+}
+
+#[test]
 fn pqn_train_writes_a_layer_norm_policy_that_eval_loads() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
@@ -45,9 +90,27 @@ fn pqn_train_writes_a_layer_norm_policy_that_eval_loads() {
         "metrics.csv",
         "policy.safetensors",
         "eval.json",
+        "learning_curves.png",
+        "learning_curves.svg",
     ] {
         assert!(run.join(f).exists(), "{f} missing");
     }
+    // Two runs' curves in one figure, each labelled.
+    let svg = dir.path().join("curves.svg");
+    ok(&[
+        "render",
+        "--curves",
+        run.to_str().unwrap(),
+        "--curves",
+        run.to_str().unwrap(),
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.contains("PQN (belief), run") && text.contains("wall time"),
+        "curves.svg"
+    );
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(
         config.contains("[pqn]")

@@ -50,6 +50,7 @@ pub fn filled_drqn(mut cfg: DrqnConfig) -> Result<Drqn, BackendError> {
     cfg.buffer_size = cfg.buffer_size.max(2 * fill);
     cfg.train_start = fill as u64 + 1;
     cfg.train_freq = 1;
+    cfg.replay_ratio = 0.0;
     let mut drqn = Drqn::new(OBS, ACTIONS, cfg, 0)?;
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
     let mut out = EnvBatch::new(1, OBS);

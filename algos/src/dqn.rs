@@ -508,16 +508,10 @@ impl Learner for Dqn {
         {
             self.trained_until += self.cfg.train_freq;
             if self.trained_until >= self.cfg.train_start {
+                // A non-finite loss put its TD errors into the priorities too: stop before
+                // the next checkpoint keeps them.
                 let l = self.train_batch();
-                if !l.is_finite() {
-                    // Its TD errors went into the priorities too: stop before the next
-                    // checkpoint keeps them.
-                    return Err(LearnerError::NonFinite {
-                        what: "TD loss",
-                        env_steps: self.env_steps,
-                        updates: self.updates,
-                    });
-                }
+                let l = LearnerError::check_loss(l, self.env_steps, self.updates)?;
                 loss = Some(l);
             }
         }
@@ -570,6 +564,32 @@ mod tests {
     use crate::env::VecEnv;
     use crate::learner::train;
     use crate::testenv::Chain;
+
+    #[test]
+    fn a_non_finite_td_loss_stops_the_run_with_an_error() {
+        // Issue 34: a NaN TD error used to become a NaN priority and NaN weights, silently.
+        let cfg = DqnConfig {
+            train_start: 4,
+            train_freq: 1,
+            batch_size: 4,
+            buffer_size: 16,
+            ..DqnConfig::default()
+        };
+        let mut d = Dqn::new(3, 2, cfg, 0).unwrap();
+        let mut out = EnvBatch::new(1, 3);
+        out.reward[0] = f32::NAN;
+        let obs = vec![0.1f32; 3];
+        let mut err = None;
+        for _ in 0..8 {
+            d.observe(&obs, &[0], &out);
+            if let Err(e) = d.update() {
+                err = Some(e);
+                break;
+            }
+        }
+        let e = err.expect("the NaN reward reaches a batch");
+        assert!(e.to_string().contains("non-finite TD loss"), "{e}");
+    }
 
     #[test]
     fn epsilon_schedule_spec_9_2() {

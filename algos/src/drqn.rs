@@ -41,8 +41,18 @@ pub struct DrqnConfig {
     pub buffer_size: usize,
     /// uniform random env steps before learning
     pub train_start: u64,
-    /// env steps per gradient step
+    /// env steps per gradient step (when `replay_ratio` is 0)
     pub train_freq: u64,
+    /// sampled steps per env step: a batch of `batch_size` windows of `trace_length` steps
+    /// every batch_size·trace_length / replay_ratio env steps. The default 8 is Double DQN's
+    /// (32 transitions every 4 env steps); the reference's recurrent run (train_freq 4 with
+    /// 32 x 40 windows) replays 320 per env step, 40 times the feed-forward learner's, which
+    /// made a 3e6-step run take 77 minutes here and over-fit the replay (docs/results.md).
+    /// 0: one batch every `train_freq` env steps instead
+    pub replay_ratio: f64,
+    /// clip the gradient to this global L2 norm (0: no clipping; the reference does not clip,
+    /// and its one full-budget run here diverged, docs/results.md)
+    pub max_grad_norm: f32,
     /// env steps between hard target copies
     pub target_update: u64,
     /// windows per batch (B)
@@ -72,6 +82,8 @@ impl Default for DrqnConfig {
             buffer_size: 400_000,
             train_start: 1000,
             train_freq: 4,
+            replay_ratio: 8.0,
+            max_grad_norm: 10.0,
             target_update: 5000,
             batch_size: 32,
             trace_length: 40,
@@ -83,6 +95,18 @@ impl Default for DrqnConfig {
             double_q: true,
             threads: 1,
             backend: BackendConfig::default(),
+        }
+    }
+}
+
+impl DrqnConfig {
+    /// Env steps per gradient step: from `replay_ratio` (rounded, at least 1) unless it is 0.
+    pub fn effective_train_freq(&self) -> u64 {
+        if self.replay_ratio > 0.0 {
+            let sampled = (self.batch_size * self.trace_length) as f64;
+            ((sampled / self.replay_ratio).round() as u64).max(1)
+        } else {
+            self.train_freq
         }
     }
 }
@@ -149,6 +173,7 @@ impl Drqn {
     ) -> Result<Self, BackendError> {
         cfg.net.inputs = obs_dim;
         cfg.net.outputs = n_actions;
+        cfg.train_freq = cfg.effective_train_freq();
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let online = RecurrentQNet::new(&cfg.net, &mut rng);
         let state_dim = match cfg.start_state {
@@ -314,7 +339,8 @@ impl Drqn {
             }
         }
         self.nets.backward(&self.d_q, t, self.cfg.threads);
-        self.nets.step(None);
+        let clip = self.cfg.max_grad_norm;
+        self.nets.step((clip > 0.0).then_some(clip));
         self.last_q = Some(q_sum / n_real.max(1.0));
         loss
     }
@@ -436,13 +462,7 @@ impl Learner for Drqn {
             while self.trained_until + self.cfg.train_freq <= self.env_steps {
                 self.trained_until += self.cfg.train_freq;
                 let l = self.train_batch();
-                if !l.is_finite() {
-                    return Err(LearnerError::NonFinite {
-                        what: "TD loss",
-                        env_steps: self.env_steps,
-                        updates: self.updates,
-                    });
-                }
+                let l = LearnerError::check_loss(l, self.env_steps, self.updates)?;
                 loss = Some(l);
                 self.updates += 1;
             }
@@ -639,6 +659,22 @@ mod tests {
     use crate::learner::train;
     use crate::testenv::Cue;
 
+    #[test]
+    fn the_default_replay_ratio_is_double_dqns_eight_sampled_steps_per_env_step() {
+        // 32 windows x 40 steps every 160 env steps; 0 keeps train_freq.
+        assert_eq!(DrqnConfig::default().effective_train_freq(), 160);
+        let off = DrqnConfig {
+            replay_ratio: 0.0,
+            ..DrqnConfig::default()
+        };
+        assert_eq!(off.effective_train_freq(), 4);
+        let dense = DrqnConfig {
+            replay_ratio: 1e9,
+            ..DrqnConfig::default()
+        };
+        assert_eq!(dense.effective_train_freq(), 1);
+    }
+
     fn small(steps: u64) -> DrqnConfig {
         DrqnConfig {
             net: RecurrentShape {
@@ -651,6 +687,7 @@ mod tests {
             buffer_size: 20_000,
             train_start: 500,
             train_freq: 4,
+            replay_ratio: 0.0,
             target_update: 500,
             batch_size: 16,
             trace_length: 8,

@@ -47,6 +47,21 @@ pub enum LearnerError {
     },
 }
 
+impl LearnerError {
+    /// `loss` if it is finite, else the error of a TD loss gone non-finite.
+    pub fn check_loss(loss: f32, env_steps: u64, updates: u64) -> Result<f32, LearnerError> {
+        if loss.is_finite() {
+            Ok(loss)
+        } else {
+            Err(LearnerError::NonFinite {
+                what: "TD loss",
+                env_steps,
+                updates,
+            })
+        }
+    }
+}
+
 /// Statistics a learner reports (CleanRL-style names in the metrics file).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LearnerMetrics {

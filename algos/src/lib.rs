@@ -23,6 +23,7 @@ pub mod mlp;
 pub mod pqn;
 pub mod qnet;
 pub mod replay;
+pub mod rpqn;
 pub mod seqreplay;
 pub mod stats;
 pub mod testenv;

@@ -254,6 +254,8 @@ struct BpttInputs<'a> {
     c_prev: &'a [f32],
     dh_out: &'a [f32],
     wh_t: &'a [f32],
+    /// [t x b] episode starts (empty: none): no gradient crosses into the step before one
+    resets: &'a [bool],
 }
 
 impl BpttInputs<'_> {
@@ -318,6 +320,16 @@ impl BpttInputs<'_> {
                     MatRef::from_row_major_slice(dzs, n, g4),
                     MatRef::from_row_major_slice(self.wh_t, g4, h),
                 );
+            }
+            // A row whose episode started at step s entered it from a zeroed state: nothing
+            // flows back into step s - 1.
+            if !self.resets.is_empty() {
+                for r in 0..n {
+                    if self.resets[s * b + r0 + r] {
+                        dh[r * h..(r + 1) * h].fill(0.0);
+                        dc[r * h..(r + 1) * h].fill(0.0);
+                    }
+                }
             }
         }
     }
@@ -427,6 +439,27 @@ impl RecurrentQNet {
         c0: &[f32],
         ws: &mut Workspace,
     ) {
+        ws.resets.clear();
+        self.unroll(x, t, b, h0, c0, None, ws);
+    }
+
+    /// `forward` over sequences that hold episode boundaries: where `resets[s·b + r]` is set,
+    /// row r's state is zeroed before step s (a new episode starts there), and `backward`
+    /// carries no gradient across that step. Recurrent PQN unrolls its rollouts this way.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_with_resets(
+        &self,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        h0: &[f32],
+        c0: &[f32],
+        resets: &[bool],
+        ws: &mut Workspace,
+    ) {
+        assert_eq!(resets.len(), t * b, "one reset flag per step and row");
+        ws.resets.clear();
+        ws.resets.extend_from_slice(resets);
         self.unroll(x, t, b, h0, c0, None, ws);
     }
 
@@ -444,6 +477,7 @@ impl RecurrentQNet {
         c0: &[f32],
         ws: &mut Workspace,
     ) {
+        ws.resets.clear();
         self.unroll(x, t, b, h0, c0, Some(starts), ws);
     }
 
@@ -472,13 +506,33 @@ impl RecurrentQNet {
             MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni),
             MatRef::from_row_major_slice(wx, ni, g4),
         );
+        let with_resets = !ws.resets.is_empty();
+        if with_resets && ws.h_in.len() < t * b * h {
+            ws.h_in.resize(t * b * h, 0.0);
+        }
         for s in 0..t {
             let (hprev, hnext) = ws.h[s * b * h..(s + 2) * b * h].split_at_mut(b * h);
             let z = &mut ws.gates[s * b * g4..(s + 1) * b * g4];
+            // With episode boundaries, the state entering step s is h_{s-1} with the rows of a
+            // new episode zeroed; it is kept for dW_h. h_{s-1} itself stays, since the head
+            // read it as step s-1's output.
+            let hin: &[f32] = if with_resets {
+                let hin = &mut ws.h_in[s * b * h..(s + 1) * b * h];
+                hin.copy_from_slice(hprev);
+                for r in 0..b {
+                    if ws.resets[s * b + r] {
+                        hin[r * h..(r + 1) * h].fill(0.0);
+                        ws.c[(s * b + r) * h..(s * b + r + 1) * h].fill(0.0);
+                    }
+                }
+                hin
+            } else {
+                hprev
+            };
             matmul(
                 MatMut::from_row_major_slice_mut(z, b, g4),
                 Accum::Add,
-                MatRef::from_row_major_slice(hprev, b, h),
+                MatRef::from_row_major_slice(hin, b, h),
                 MatRef::from_row_major_slice(wh, h, g4),
             );
             let (cprev, cnext) = ws.c[s * b * h..(s + 2) * b * h].split_at_mut(b * h);
@@ -554,6 +608,7 @@ impl RecurrentQNet {
             }
         }
         let half = b / 2;
+        let with_resets = !ws.resets.is_empty();
         let steps = BpttInputs {
             h,
             b,
@@ -562,6 +617,11 @@ impl RecurrentQNet {
             c_prev: &ws.c[..t * b * h],
             dh_out: &ws.dh_out[..t * b * h],
             wh_t: &ws.wh_t,
+            resets: if with_resets {
+                &ws.resets[..t * b]
+            } else {
+                &[]
+            },
         };
         let (dz_lo, dz_hi) = StepRows::split(&mut ws.dz[..t * b * g4], t, b * g4, half * g4);
         let (dh_lo, dh_hi) = ws.dh_next[..b * h].split_at_mut(half * h);
@@ -575,7 +635,8 @@ impl RecurrentQNet {
         let (gwh, gb) = rest.split_at_mut(h * g4);
         let dz = MatRef::from_row_major_slice(&ws.dz[..t * b * g4], t * b, g4);
         let x = MatRef::from_row_major_slice(&ws.x[..t * b * ni], t * b, ni).transpose();
-        let hp = MatRef::from_row_major_slice(&ws.h[..t * b * h], t * b, h).transpose();
+        let h_prev = if with_resets { &ws.h_in } else { &ws.h };
+        let hp = MatRef::from_row_major_slice(&h_prev[..t * b * h], t * b, h).transpose();
         // dW_x = Xᵀ·dZ, dW_h = H_prevᵀ·dZ over all steps at once and db = Σ dZ, each in two
         // column halves.
         let (dz_l, dz_r) = dz.split_at_col(g4 / 2);
@@ -720,6 +781,10 @@ pub struct Workspace {
     /// W_hᵀ [4H x H] for BPTT
     wh_t: Vec<f32>,
     head: HeadWorkspace,
+    /// episode starts of the last `forward_with_resets` [t x b] (empty: none)
+    resets: Vec<bool>,
+    /// the states that entered each step with the resets applied [t x b x H]
+    h_in: Vec<f32>,
 }
 
 impl Workspace {
@@ -782,12 +847,36 @@ mod tests {
         (net, rng)
     }
 
-    fn loss(net: &RecurrentQNet, x: &[f32], t: usize, b: usize, target: &[f32]) -> f32 {
+    fn loss(
+        net: &RecurrentQNet,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        target: &[f32],
+        resets: &[bool],
+    ) -> f32 {
         let mut ws = Workspace::default();
         let h = net.shape.hidden;
         let s0 = vec![0.1; b * h];
-        net.forward(x, t, b, &s0, &s0, &mut ws);
+        unroll(net, x, t, b, &s0, resets, &mut ws);
         ws.q().iter().zip(target).map(|(q, y)| huber(q - y).0).sum()
+    }
+
+    /// `forward`, or `forward_with_resets` when `resets` is not empty.
+    fn unroll(
+        net: &RecurrentQNet,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        s0: &[f32],
+        resets: &[bool],
+        ws: &mut Workspace,
+    ) {
+        if resets.is_empty() {
+            net.forward(x, t, b, s0, s0, ws);
+        } else {
+            net.forward_with_resets(x, t, b, s0, s0, resets, ws);
+        }
     }
 
     #[test]
@@ -795,11 +884,66 @@ mod tests {
         // 5 units: one at a time; 9: a block of 8 lanes and one more (the gate-by-gate cell);
         // 16: blocks only (the fused cell).
         for hidden in [5, 9, 16] {
-            bptt_matches_finite_differences(hidden);
+            bptt_matches_finite_differences(hidden, &[]);
         }
     }
 
-    fn bptt_matches_finite_differences(hidden: usize) {
+    #[test]
+    fn bptt_gradients_with_episode_starts_match_finite_differences() {
+        // Rows 0 and 2 start new episodes at steps 2 and 4 (row 1 at none, row 0 at step 0
+        // too): the gradient stops there.
+        let (t, b) = (6, 3);
+        let mut resets = vec![false; t * b];
+        for (s, r) in [(0, 0), (2, 0), (4, 2)] {
+            resets[s * b + r] = true;
+        }
+        for hidden in [5, 16] {
+            bptt_matches_finite_differences(hidden, &resets);
+        }
+    }
+
+    #[test]
+    fn an_episode_start_inside_a_sequence_equals_a_new_sequence_from_zero() {
+        let (net, mut rng) = small_with(9);
+        let (t, b, h) = (5, 2, 9);
+        let x: Vec<f32> = (0..t * b * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let s0 = vec![0.3; b * h];
+        let mut resets = vec![false; t * b];
+        resets[3 * b + 1] = true;
+        let mut ws = Workspace::default();
+        net.forward_with_resets(&x, t, b, &s0, &s0, &resets, &mut ws);
+        let q = ws.q().to_vec();
+        // Row 1 from step 3 on, alone and from a zero state.
+        let tail: Vec<f32> = (3..t)
+            .flat_map(|s| x[(s * b + 1) * 3..(s * b + 2) * 3].to_vec())
+            .collect();
+        let mut alone = Workspace::default();
+        net.forward(&tail, t - 3, 1, &[0.0; 9], &[0.0; 9], &mut alone);
+        for s in 3..t {
+            assert_eq!(
+                &q[(s * b + 1) * 2..(s * b + 2) * 2],
+                &alone.q()[(s - 3) * 2..(s - 2) * 2],
+                "step {s}"
+            );
+        }
+        // Before the reset, and in row 0 throughout, it is the plain unroll.
+        let mut plain = Workspace::default();
+        net.forward(&x, t, b, &s0, &s0, &mut plain);
+        for s in 0..t {
+            assert_eq!(
+                &q[s * b * 2..(s * b + 1) * 2],
+                &plain.q()[s * b * 2..(s * b + 1) * 2]
+            );
+        }
+        assert_eq!(
+            &q[(2 * b + 1) * 2..(2 * b + 2) * 2],
+            &plain.q()[(2 * b + 1) * 2..(2 * b + 2) * 2]
+        );
+    }
+
+    fn bptt_matches_finite_differences(hidden: usize, resets: &[bool]) {
         let (net, mut rng) = small_with(hidden);
         let (t, b) = (6, 3);
         let x: Vec<f32> = (0..t * b * 3)
@@ -810,7 +954,7 @@ mod tests {
             .collect();
         let mut ws = Workspace::default();
         let s0 = vec![0.1; b * hidden];
-        net.forward(&x, t, b, &s0, &s0, &mut ws);
+        unroll(&net, &x, t, b, &s0, resets, &mut ws);
         let d_q: Vec<f32> = ws
             .q()
             .iter()
@@ -821,7 +965,7 @@ mod tests {
         net.backward(&d_q, t, &mut ws, &mut grad, 1);
         let h = 1e-3f32;
         let n_lstm = net.lstm.len();
-        let base = loss(&net, &x, t, b, &target);
+        let base = loss(&net, &x, t, b, &target, resets);
         let (mut checked, mut kinks) = (0, 0);
         for k in 0..net.n_params() {
             let mut p = net.clone();
@@ -833,9 +977,9 @@ mod tests {
                 }
             };
             bump(&mut p, h);
-            let up = loss(&p, &x, t, b, &target);
+            let up = loss(&p, &x, t, b, &target, resets);
             bump(&mut p, -2.0 * h);
-            let down = loss(&p, &x, t, b, &target);
+            let down = loss(&p, &x, t, b, &target, resets);
             let fd = (up - down) / (2.0 * h);
             // A ReLU of the head or the Huber loss switching within ±h of the point makes the
             // loss kinked there: the one-sided slopes disagree and no difference quotient is

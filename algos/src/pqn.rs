@@ -74,6 +74,10 @@ pub struct PqnConfig {
     pub eps_fraction: f64,
     /// env steps of the run (set from `train.steps`; the ε and learning-rate schedules)
     pub max_steps: u64,
+    /// recurrent PQN: the LSTM's width
+    pub lstm_hidden: usize,
+    /// recurrent PQN: the widths of the ReLU layers between the LSTM and the output
+    pub lstm_dense: Vec<usize>,
 }
 
 impl Default for PqnConfig {
@@ -96,6 +100,8 @@ impl Default for PqnConfig {
             eps_end: 0.01,
             eps_fraction: 0.5,
             max_steps: 3_000_000,
+            lstm_hidden: 64,
+            lstm_dense: vec![32],
         }
     }
 }
@@ -118,6 +124,11 @@ pub enum PqnConfigError {
         envs: usize,
         num_steps: usize,
     },
+    #[error(
+        "pqn.minibatches = {minibatches} does not divide the {envs} envs (recurrent PQN's \
+         minibatches are groups of whole env sequences)"
+    )]
+    MinibatchesOfEnvs { minibatches: usize, envs: usize },
     #[error("pqn.{name} = {value} must be {expected}")]
     Value {
         name: &'static str,
@@ -127,6 +138,24 @@ pub enum PqnConfigError {
 }
 
 impl PqnConfig {
+    /// Check the settings for a recurrent PQN run on `envs` environments.
+    pub fn validate_recurrent(&self, envs: usize) -> Result<(), PqnConfigError> {
+        // Before `validate`, whose rollout-size rule this one implies and names less well.
+        if self.minibatches > 0 && envs % self.minibatches != 0 {
+            return Err(PqnConfigError::MinibatchesOfEnvs {
+                minibatches: self.minibatches,
+                envs,
+            });
+        }
+        self.validate(envs)?;
+        if self.lstm_hidden == 0 || self.lstm_dense.contains(&0) {
+            return Err(PqnConfigError::Zero(
+                "lstm_hidden and every lstm_dense width",
+            ));
+        }
+        Ok(())
+    }
+
     /// Check the settings for a run on `envs` environments.
     pub fn validate(&self, envs: usize) -> Result<(), PqnConfigError> {
         for (name, v) in [
@@ -189,26 +218,285 @@ impl PqnConfig {
     }
 }
 
-/// One rollout, [step x env] in every column.
+/// One rollout, [step x env] in every column (recurrent PQN keeps the same columns).
 #[derive(Debug, Clone)]
-struct Rollout {
-    obs: Vec<f32>,
-    action: Vec<u8>,
-    reward: Vec<f32>,
-    terminated: Vec<bool>,
+pub(crate) struct Rollout {
+    pub(crate) obs: Vec<f32>,
+    pub(crate) action: Vec<u8>,
+    pub(crate) reward: Vec<f32>,
+    pub(crate) terminated: Vec<bool>,
     /// ended by the time limit (or any end that is not a termination): bootstrap from
     /// `truncation_value`, never from the next episode
-    truncated: Vec<bool>,
+    pub(crate) truncated: Vec<bool>,
     /// max_a Q(o_t, a) of the observation acted on, from the acting network
-    max_q: Vec<f32>,
+    pub(crate) max_q: Vec<f32>,
     /// max_a Q(final o) of a truncated step
-    truncation_value: Vec<f32>,
+    pub(crate) truncation_value: Vec<f32>,
     /// max_a Q of the observation after the rollout's last step, per env
-    last_value: Vec<f32>,
+    pub(crate) last_value: Vec<f32>,
     /// the Q(λ) targets
-    target: Vec<f32>,
+    pub(crate) target: Vec<f32>,
     /// steps filled
-    len: usize,
+    pub(crate) len: usize,
+}
+
+impl Rollout {
+    pub(crate) fn new(steps: usize, n_envs: usize, obs_dim: usize) -> Self {
+        let cells = steps * n_envs;
+        Rollout {
+            obs: vec![0.0; cells * obs_dim],
+            action: vec![0; cells],
+            reward: vec![0.0; cells],
+            terminated: vec![false; cells],
+            truncated: vec![false; cells],
+            max_q: vec![0.0; cells],
+            truncation_value: vec![0.0; cells],
+            last_value: vec![0.0; n_envs],
+            target: vec![0.0; cells],
+            len: 0,
+        }
+    }
+
+    /// Store step `len` of `n` envs (its observations, actions and the env's outputs), with
+    /// the acting network's max Q of each observation; the rows of truncated envs go to
+    /// `truncated_rows` (their final observations, to bootstrap from) and their env indices to
+    /// `truncated_envs`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn push(
+        &mut self,
+        n: usize,
+        d: usize,
+        obs: &[f32],
+        actions: &[u8],
+        out: &EnvBatch,
+        max_q: &[f32],
+        truncated_rows: &mut [f32],
+        truncated_envs: &mut Vec<usize>,
+    ) {
+        let base = self.len * n;
+        self.obs[base * d..(base + n) * d].copy_from_slice(&obs[..n * d]);
+        self.action[base..base + n].copy_from_slice(&actions[..n]);
+        self.reward[base..base + n].copy_from_slice(&out.reward[..n]);
+        self.max_q[base..base + n].copy_from_slice(&max_q[..n]);
+        truncated_envs.clear();
+        for e in 0..n {
+            // Gymnasium never sets both; a termination wins if an env does.
+            let term = out.terminated[e];
+            let trunc = out.truncated[e] && !term;
+            self.terminated[base + e] = term;
+            self.truncated[base + e] = trunc;
+            self.truncation_value[base + e] = 0.0;
+            if trunc {
+                let k = truncated_envs.len();
+                truncated_rows[k * d..(k + 1) * d]
+                    .copy_from_slice(&out.final_obs[e * d..(e + 1) * d]);
+                truncated_envs.push(e);
+            }
+        }
+        self.len += 1;
+    }
+
+    /// Q(λ) targets of `n` envs, backwards over the rollout for each env:
+    /// G_t = r_t                                                 if step t terminated,
+    /// G_t = r_t + γ·max_a Q(final o_t, a)                       if it was truncated,
+    /// G_t = r_t + γ·max_a Q(o_{t+1}, a)                         at the rollout's last step,
+    /// G_t = r_t + γ·((1 − λ)·max_a Q(o_{t+1}, a) + λ·G_{t+1})   otherwise,
+    /// with the Q-values of the network that acted (no target network).
+    pub(crate) fn compute_targets(&mut self, n: usize, gamma: f32, lambda: f32) {
+        let steps = self.len;
+        for e in 0..n {
+            let mut next = 0.0f32;
+            for t in (0..steps).rev() {
+                let s = t * n + e;
+                let g = if self.terminated[s] {
+                    self.reward[s]
+                } else if self.truncated[s] {
+                    self.reward[s] + gamma * self.truncation_value[s]
+                } else if t + 1 == steps {
+                    self.reward[s] + gamma * self.last_value[e]
+                } else {
+                    let v = self.max_q[s + n];
+                    self.reward[s] + gamma * ((1.0 - lambda) * v + lambda * next)
+                };
+                self.target[s] = g;
+                next = g;
+            }
+        }
+    }
+
+    /// The filled steps into `t` (tensors) and the returned columns (for JSON).
+    pub(crate) fn save(&self, n: usize, d: usize, t: &mut Tensors) -> RolloutMeta {
+        let cells = self.len * n;
+        t.insert(
+            "rollout_obs".into(),
+            (vec![cells, d], self.obs[..cells * d].to_vec()),
+        );
+        for (name, col) in [
+            ("rollout_reward", &self.reward),
+            ("rollout_max_q", &self.max_q),
+            ("rollout_truncation_value", &self.truncation_value),
+        ] {
+            t.insert(name.into(), (vec![cells], col[..cells].to_vec()));
+        }
+        RolloutMeta {
+            rollout_len: self.len,
+            action: self.action[..cells].to_vec(),
+            terminated: self.terminated[..cells].to_vec(),
+            truncated: self.truncated[..cells].to_vec(),
+        }
+    }
+
+    /// Restore what `save` wrote, checked against this rollout's shape.
+    pub(crate) fn load(
+        &mut self,
+        n: usize,
+        d: usize,
+        n_actions: usize,
+        meta: RolloutMeta,
+        t: &mut Tensors,
+    ) -> Result<(), CheckpointError> {
+        let cells = meta.rollout_len * n;
+        if cells > self.action.len()
+            || [
+                meta.action.len(),
+                meta.terminated.len(),
+                meta.truncated.len(),
+            ] != [cells; 3]
+        {
+            return Err(CheckpointError::Mismatch(format!(
+                "a rollout of {} steps of {n} envs does not fit this run's ({} steps)",
+                meta.rollout_len,
+                self.action.len() / n
+            )));
+        }
+        if meta.action.iter().any(|&a| a as usize >= n_actions) {
+            return Err(CheckpointError::Mismatch(format!(
+                "a stored action outside 0..{n_actions}"
+            )));
+        }
+        let obs = take(t, "rollout_obs", &[cells, d])?;
+        let reward = take(t, "rollout_reward", &[cells])?;
+        let max_q = take(t, "rollout_max_q", &[cells])?;
+        let tv = take(t, "rollout_truncation_value", &[cells])?;
+        self.obs[..cells * d].copy_from_slice(&obs);
+        self.reward[..cells].copy_from_slice(&reward);
+        self.max_q[..cells].copy_from_slice(&max_q);
+        self.truncation_value[..cells].copy_from_slice(&tv);
+        self.action[..cells].copy_from_slice(&meta.action);
+        self.terminated[..cells].copy_from_slice(&meta.terminated);
+        self.truncated[..cells].copy_from_slice(&meta.truncated);
+        self.len = meta.rollout_len;
+        Ok(())
+    }
+}
+
+/// The rollout columns a checkpoint keeps in JSON.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub(crate) struct RolloutMeta {
+    pub(crate) rollout_len: usize,
+    pub(crate) action: Vec<u8>,
+    pub(crate) terminated: Vec<bool>,
+    pub(crate) truncated: Vec<bool>,
+}
+
+/// The optimiser's state: first and second moments and the step count.
+#[derive(Debug, Clone)]
+pub(crate) struct OptimizerState {
+    pub(crate) m: Vec<f32>,
+    pub(crate) v: Vec<f32>,
+    pub(crate) t: u64,
+}
+
+impl OptimizerState {
+    pub(crate) fn new(n: usize) -> Self {
+        OptimizerState {
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// Adam (PyTorch's `optim.Adam`), or RAdam as PyTorch's `optim.RAdam` computes it: with
+    /// ρ∞ = 2/(1 − β₂) − 1 and ρ_t = ρ∞ − 2tβ₂ᵗ/(1 − β₂ᵗ), the rectified adaptive step
+    /// lr·r_t·m̂·√(1 − β₂ᵗ)/(√v + ε) when ρ_t > 5, else the bias-corrected momentum lr·m̂.
+    pub(crate) fn step(&mut self, cfg: &PqnConfig, lr: f32, params: &mut [f32], grad: &[f32]) {
+        self.t += 1;
+        let t = self.t.min(i32::MAX as u64) as i32;
+        let (b1, b2, eps) = (cfg.beta1, cfg.beta2, cfg.epsilon);
+        let c1 = 1.0 - (b1 as f64).powi(t);
+        let c2 = 1.0 - (b2 as f64).powi(t);
+        let lr = lr as f64;
+        // The coefficients in f64 once; per parameter, one update of each moment and one step.
+        enum Rule {
+            Adam { step: f32, sqrt_c2: f32 },
+            Rectified { step: f32 },
+            Momentum { step: f32 },
+        }
+        let rule = match cfg.optimizer {
+            Optimizer::Adam => Rule::Adam {
+                step: (lr / c1) as f32,
+                sqrt_c2: c2.sqrt() as f32,
+            },
+            Optimizer::Radam => {
+                let rho_inf = 2.0 / (1.0 - b2 as f64) - 1.0;
+                let rho_t = rho_inf - 2.0 * t as f64 * (b2 as f64).powi(t) / c2;
+                if rho_t > 5.0 {
+                    let rect = ((rho_t - 4.0) * (rho_t - 2.0) * rho_inf
+                        / ((rho_inf - 4.0) * (rho_inf - 2.0) * rho_t))
+                        .sqrt();
+                    Rule::Rectified {
+                        step: (lr / c1 * rect * c2.sqrt()) as f32,
+                    }
+                } else {
+                    Rule::Momentum {
+                        step: (lr / c1) as f32,
+                    }
+                }
+            }
+        };
+        for ((p, &g), (m, v)) in params
+            .iter_mut()
+            .zip(grad)
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+        {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= match rule {
+                Rule::Adam { step, sqrt_c2 } => step * *m / (v.sqrt() / sqrt_c2 + eps),
+                Rule::Rectified { step } => step * *m / (v.sqrt() + eps),
+                Rule::Momentum { step } => step * *m,
+            };
+        }
+    }
+}
+
+/// Clip `grad` to global L2 norm `max` as PyTorch's `clip_grad_norm_` does (scale by
+/// max / (norm + 1e-6) when that is below 1; `max` = 0: no clipping). `None` for a
+/// non-finite norm (nothing is scaled).
+pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
+    let norm = grad.iter().map(|&g| (g as f64).powi(2)).sum::<f64>().sqrt();
+    if !norm.is_finite() {
+        return None;
+    }
+    let max = max as f64;
+    if max > 0.0 && norm > max {
+        let c = (max / (norm + 1e-6)) as f32;
+        for g in grad.iter_mut() {
+            *g *= c;
+        }
+    }
+    Some(norm)
+}
+
+/// The step size after `env_steps` of `cfg.max_steps`: decayed linearly to 0 with
+/// `anneal_lr`.
+pub(crate) fn learning_rate(cfg: &PqnConfig, env_steps: u64) -> f32 {
+    if cfg.anneal_lr {
+        let left = 1.0 - env_steps as f64 / cfg.max_steps.max(1) as f64;
+        (cfg.learning_rate as f64 * left.max(0.0)) as f32
+    } else {
+        cfg.learning_rate
+    }
 }
 
 /// A worker's buffers for one shard of rows.
@@ -230,10 +518,7 @@ pub struct Pqn {
     n_envs: usize,
     obs_dim: usize,
     n_actions: usize,
-    // optimiser state
-    m: Vec<f32>,
-    v: Vec<f32>,
-    opt_t: u64,
+    opt: OptimizerState,
     grad: Vec<f32>,
     rollout: Rollout,
     exploration: Exploration,
@@ -275,18 +560,7 @@ impl Pqn {
         let net = LnMlp::new(&sizes, cfg.layer_norm, &mut rng).expect("validated widths");
         let np = net.params.len();
         let cells = cfg.num_steps * n_envs;
-        let rollout = Rollout {
-            obs: vec![0.0; cells * obs_dim],
-            action: vec![0; cells],
-            reward: vec![0.0; cells],
-            terminated: vec![false; cells],
-            truncated: vec![false; cells],
-            max_q: vec![0.0; cells],
-            truncation_value: vec![0.0; cells],
-            last_value: vec![0.0; n_envs],
-            target: vec![0.0; cells],
-            len: 0,
-        };
+        let rollout = Rollout::new(cfg.num_steps, n_envs, obs_dim);
         let minibatch = cells / cfg.minibatches;
         let n_shards = n_envs.max(minibatch).div_ceil(SHARD_ROWS);
         let shards = (0..n_shards)
@@ -306,9 +580,7 @@ impl Pqn {
         });
         Ok(Pqn {
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
-            m: vec![0.0; np],
-            v: vec![0.0; np],
-            opt_t: 0,
+            opt: OptimizerState::new(np),
             grad: vec![0.0; np],
             net,
             n_envs,
@@ -363,12 +635,7 @@ impl Pqn {
     /// The step size now: the configured one, decayed linearly to 0 over the run when
     /// `anneal_lr` is on.
     pub fn learning_rate(&self) -> f32 {
-        if self.cfg.anneal_lr {
-            let left = 1.0 - self.env_steps as f64 / self.cfg.max_steps.max(1) as f64;
-            (self.cfg.learning_rate as f64 * left.max(0.0)) as f32
-        } else {
-            self.cfg.learning_rate
-        }
+        learning_rate(&self.cfg, self.env_steps)
     }
 
     // ---- acting --------------------------------------------------------------------------
@@ -413,38 +680,6 @@ impl Pqn {
             .iter()
             .copied()
             .fold(f32::NEG_INFINITY, f32::max)
-    }
-
-    // ---- the rollout's targets -----------------------------------------------------------
-
-    /// Q(λ) targets, backwards over the rollout for each env:
-    /// G_t = r_t                                                 if step t terminated,
-    /// G_t = r_t + γ·max_a Q(final o_t, a)                       if it was truncated,
-    /// G_t = r_t + γ·max_a Q(o_{t+1}, a)                         at the rollout's last step,
-    /// G_t = r_t + γ·((1 − λ)·max_a Q(o_{t+1}, a) + λ·G_{t+1})   otherwise,
-    /// with the Q-values of the network that acted (no target network).
-    fn compute_targets(&mut self) {
-        let (n, steps) = (self.n_envs, self.rollout.len);
-        let (gamma, lambda) = (self.cfg.gamma, self.cfg.lambda);
-        let r = &mut self.rollout;
-        for e in 0..n {
-            let mut next = 0.0f32;
-            for t in (0..steps).rev() {
-                let s = t * n + e;
-                let g = if r.terminated[s] {
-                    r.reward[s]
-                } else if r.truncated[s] {
-                    r.reward[s] + gamma * r.truncation_value[s]
-                } else if t + 1 == steps {
-                    r.reward[s] + gamma * r.last_value[e]
-                } else {
-                    let v = r.max_q[s + n];
-                    r.reward[s] + gamma * ((1.0 - lambda) * v + lambda * next)
-                };
-                r.target[s] = g;
-                next = g;
-            }
-        }
     }
 
     // ---- learning ------------------------------------------------------------------------
@@ -501,75 +736,20 @@ impl Pqn {
             }
         }
         let loss = (sq / rows as f64) as f32;
-        let norm = self
-            .grad
-            .iter()
-            .map(|&g| (g as f64).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        if !loss.is_finite() || !norm.is_finite() {
+        if !loss.is_finite() {
             return None;
         }
-        // PyTorch's clip_grad_norm_: scale by max / (norm + 1e-6) when that is below 1.
-        let max = self.cfg.max_grad_norm as f64;
-        if max > 0.0 && norm > max {
-            let c = (max / (norm + 1e-6)) as f32;
-            for g in &mut self.grad {
-                *g *= c;
-            }
-        }
-        self.optimizer_step();
+        clip_global_norm(&mut self.grad, self.cfg.max_grad_norm)?;
+        let lr = self.learning_rate();
+        self.opt
+            .step(&self.cfg, lr, &mut self.net.params, &self.grad);
         Some((loss, (qs / rows as f64) as f32))
-    }
-
-    /// Adam, or RAdam as PyTorch's `optim.RAdam` computes it: with ρ∞ = 2/(1 − β₂) − 1 and
-    /// ρ_t = ρ∞ − 2tβ₂ᵗ/(1 − β₂ᵗ), the rectified adaptive step when ρ_t > 5, else the
-    /// bias-corrected momentum alone.
-    fn optimizer_step(&mut self) {
-        self.opt_t += 1;
-        let t = self.opt_t.min(i32::MAX as u64) as i32;
-        let (b1, b2, eps) = (self.cfg.beta1, self.cfg.beta2, self.cfg.epsilon);
-        let lr = self.learning_rate() as f64;
-        let c1 = 1.0 - (b1 as f64).powi(t);
-        let c2 = 1.0 - (b2 as f64).powi(t);
-        // p -= step·m / (√v·a + eps·a') as one multiply-add per parameter: the coefficients
-        // are computed once here in f64.
-        let (step, adaptive) = match self.cfg.optimizer {
-            Optimizer::Adam => (lr / c1, true),
-            Optimizer::Radam => {
-                let rho_inf = 2.0 / (1.0 - b2 as f64) - 1.0;
-                let rho_t = rho_inf - 2.0 * t as f64 * (b2 as f64).powi(t) / c2;
-                if rho_t > 5.0 {
-                    let rect = ((rho_t - 4.0) * (rho_t - 2.0) * rho_inf
-                        / ((rho_inf - 4.0) * (rho_inf - 2.0) * rho_t))
-                        .sqrt();
-                    (lr / c1 * rect, true)
-                } else {
-                    (lr / c1, false)
-                }
-            }
-        };
-        let (step, sqrt_c2) = (step as f32, c2.sqrt() as f32);
-        for ((p, &g), (m, v)) in self
-            .net
-            .params
-            .iter_mut()
-            .zip(&self.grad)
-            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
-        {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            if adaptive {
-                *p -= step * *m / (v.sqrt() / sqrt_c2 + eps);
-            } else {
-                *p -= step * *m;
-            }
-        }
     }
 
     /// Shuffle the rollout, then `epochs` passes of `minibatches` gradient steps.
     fn learn(&mut self) -> Result<f32, LearnerError> {
-        self.compute_targets();
+        self.rollout
+            .compute_targets(self.n_envs, self.cfg.gamma, self.cfg.lambda);
         let cells = self.rollout.len * self.n_envs;
         let mb = cells / self.cfg.minibatches;
         let mut last = None;
@@ -631,29 +811,18 @@ impl Learner for Pqn {
             }
         }
         self.acted = false;
-        let t = self.rollout.len;
-        let base = t * n;
-        let r = &mut self.rollout;
-        r.obs[base * d..(base + n) * d].copy_from_slice(&obs[..n * d]);
-        r.action[base..base + n].copy_from_slice(actions);
-        r.reward[base..base + n].copy_from_slice(&out.reward[..n]);
-        r.max_q[base..base + n].copy_from_slice(&self.acted_max_q);
-        self.gather_env.clear();
-        for e in 0..n {
-            // Gymnasium never sets both; a termination wins if an env does.
-            let term = out.terminated[e];
-            let trunc = out.truncated[e] && !term;
-            r.terminated[base + e] = term;
-            r.truncated[base + e] = trunc;
-            r.truncation_value[base + e] = 0.0;
-            if trunc {
-                let k = self.gather_env.len();
-                self.gather[k * d..(k + 1) * d].copy_from_slice(&out.final_obs[e * d..(e + 1) * d]);
-                self.gather_env.push(e);
-            }
-        }
-        r.len += 1;
-        let full = r.len == self.cfg.num_steps;
+        let base = self.rollout.len * n;
+        self.rollout.push(
+            n,
+            d,
+            obs,
+            actions,
+            out,
+            &self.acted_max_q,
+            &mut self.gather,
+            &mut self.gather_env,
+        );
+        let full = self.rollout.len == self.cfg.num_steps;
         if !self.gather_env.is_empty() {
             let k = self.gather_env.len();
             let x = std::mem::take(&mut self.gather);
@@ -700,53 +869,27 @@ impl Learner for Pqn {
     fn save(&self, dir: &Path, _with_replay: bool) -> Result<(), CheckpointError> {
         // The rollout in progress is always kept (it is no replay: at most one rollout, and
         // an exact resume needs it).
-        std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Io {
-            path: dir.display().to_string(),
-            source,
-        })?;
         let np = self.net.params.len();
-        let r = &self.rollout;
-        let cells = r.len * self.n_envs;
         let mut t = Tensors::new();
         t.insert("params".into(), (vec![np], self.net.params.clone()));
-        t.insert("opt_m".into(), (vec![np], self.m.clone()));
-        t.insert("opt_v".into(), (vec![np], self.v.clone()));
-        let d = self.obs_dim;
-        t.insert(
-            "rollout_obs".into(),
-            (vec![cells, d], r.obs[..cells * d].to_vec()),
-        );
-        for (name, col) in [
-            ("rollout_reward", &r.reward),
-            ("rollout_max_q", &r.max_q),
-            ("rollout_truncation_value", &r.truncation_value),
-        ] {
-            t.insert(name.into(), (vec![cells], col[..cells].to_vec()));
-        }
+        t.insert("opt_m".into(), (vec![np], self.opt.m.clone()));
+        t.insert("opt_v".into(), (vec![np], self.opt.v.clone()));
+        let rollout = self.rollout.save(self.n_envs, self.obs_dim, &mut t);
         let state = PqnState {
             version: FORMAT_VERSION,
             sizes: self.net.sizes.clone(),
             layer_norm: self.net.layer_norm,
             n_envs: self.n_envs,
-            opt_t: self.opt_t,
+            opt_t: self.opt.t,
             rng: self.rng.clone(),
             env_steps: self.env_steps,
             updates: self.updates,
             last_loss: self.last_loss,
             last_q: self.last_q,
-            rollout_len: r.len,
-            action: r.action[..cells].to_vec(),
-            terminated: r.terminated[..cells].to_vec(),
-            truncated: r.truncated[..cells].to_vec(),
+            rollout,
             order: self.order.clone(),
         };
-        write_atomic(&dir.join("pqn.safetensors"), &to_safetensors(&t))?;
-        write_atomic(
-            &dir.join("pqn.json"),
-            serde_json::to_string(&state)
-                .expect("state serialises")
-                .as_bytes(),
-        )
+        write_checkpoint(dir, "pqn", &t, &state)
     }
 
     fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
@@ -763,55 +906,16 @@ impl Learner for Pqn {
                 s.n_envs, self.n_envs
             )));
         }
-        let cells = s.rollout_len * self.n_envs;
-        let full = self.cfg.num_steps * self.n_envs;
-        if s.rollout_len > self.cfg.num_steps
-            || [s.action.len(), s.terminated.len(), s.truncated.len()] != [cells; 3]
-            || s.order.len() != full
-        {
-            return Err(CheckpointError::Mismatch(format!(
-                "a rollout of {} steps, this run's are {}",
-                s.rollout_len, self.cfg.num_steps
-            )));
-        }
+        check_permutation(&s.order, self.order.len())?;
         let mut t = read_safetensors(&dir.join("pqn.safetensors"))?;
         let np = self.net.params.len();
         let params = take(&mut t, "params", &[np])?;
         let m = take(&mut t, "opt_m", &[np])?;
         let v = take(&mut t, "opt_v", &[np])?;
-        let d = self.obs_dim;
-        let obs = take(&mut t, "rollout_obs", &[cells, d])?;
-        let reward = take(&mut t, "rollout_reward", &[cells])?;
-        let max_q = take(&mut t, "rollout_max_q", &[cells])?;
-        let tv = take(&mut t, "rollout_truncation_value", &[cells])?;
-        if s.action.iter().any(|&a| a as usize >= self.n_actions) {
-            return Err(CheckpointError::Mismatch(format!(
-                "a stored action outside 0..{}",
-                self.n_actions
-            )));
-        }
-        let mut seen = vec![false; full];
-        for &i in &s.order {
-            match seen.get_mut(i as usize) {
-                Some(x) if !*x => *x = true,
-                _ => {
-                    return Err(CheckpointError::Mismatch(
-                        "the stored minibatch order is not a permutation".into(),
-                    ))
-                }
-            }
-        }
+        self.rollout
+            .load(self.n_envs, self.obs_dim, self.n_actions, s.rollout, &mut t)?;
         self.net.params = params;
-        (self.m, self.v, self.opt_t) = (m, v, s.opt_t);
-        let r = &mut self.rollout;
-        r.obs[..cells * d].copy_from_slice(&obs);
-        r.reward[..cells].copy_from_slice(&reward);
-        r.max_q[..cells].copy_from_slice(&max_q);
-        r.truncation_value[..cells].copy_from_slice(&tv);
-        r.action[..cells].copy_from_slice(&s.action);
-        r.terminated[..cells].copy_from_slice(&s.terminated);
-        r.truncated[..cells].copy_from_slice(&s.truncated);
-        r.len = s.rollout_len;
+        self.opt = OptimizerState { m, v, t: s.opt_t };
         self.order = s.order;
         self.rng = s.rng;
         self.env_steps = s.env_steps;
@@ -821,6 +925,51 @@ impl Learner for Pqn {
         self.acted = false;
         Ok(())
     }
+}
+
+/// Write `NAME.safetensors` and `NAME.json` into `dir` (created), each atomically.
+pub(crate) fn write_checkpoint(
+    dir: &Path,
+    name: &str,
+    tensors: &Tensors,
+    state: &impl serde::Serialize,
+) -> Result<(), CheckpointError> {
+    std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    write_atomic(
+        &dir.join(format!("{name}.safetensors")),
+        &to_safetensors(tensors),
+    )?;
+    write_atomic(
+        &dir.join(format!("{name}.json")),
+        serde_json::to_string(state)
+            .expect("state serialises")
+            .as_bytes(),
+    )
+}
+
+/// A stored minibatch order must be a permutation of 0..n.
+pub(crate) fn check_permutation(order: &[u32], n: usize) -> Result<(), CheckpointError> {
+    let mut seen = vec![false; n];
+    for &i in order {
+        match seen.get_mut(i as usize) {
+            Some(x) if !*x => *x = true,
+            _ => {
+                return Err(CheckpointError::Mismatch(
+                    "the stored minibatch order is not a permutation".into(),
+                ))
+            }
+        }
+    }
+    if order.len() != n {
+        return Err(CheckpointError::Mismatch(format!(
+            "a minibatch order of {} entries, this run's has {n}",
+            order.len()
+        )));
+    }
+    Ok(())
 }
 
 /// What `pqn.json` holds beside the tensors.
@@ -836,10 +985,7 @@ struct PqnState {
     updates: u64,
     last_loss: Option<f32>,
     last_q: Option<f32>,
-    rollout_len: usize,
-    action: Vec<u8>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
+    rollout: RolloutMeta,
     /// the minibatch permutation is shuffled in place, so the next shuffle starts from it
     order: Vec<u32>,
 }
@@ -874,7 +1020,7 @@ mod tests {
         r.last_value[0] = 50.0;
         r.terminated.copy_from_slice(&terminated);
         r.truncated.copy_from_slice(&truncated);
-        p.compute_targets();
+        p.rollout.compute_targets(1, 0.5, lambda);
         p.rollout.target.clone()
     }
 
@@ -1127,8 +1273,10 @@ mod tests {
         let mut p = learner(8, cfg);
         p.net.params.fill(0.0);
         p.grad.fill(0.0);
-        p.grad[0] = 2.0;
-        p.optimizer_step();
+        let mut grad = vec![0.0; p.grad.len()];
+        grad[0] = 2.0;
+        let lr = p.learning_rate();
+        p.opt.step(&p.cfg, lr, &mut p.net.params, &grad);
         // m̂ = g after one step.
         assert!((p.net.params[0] + 0.2).abs() < 1e-6, "{}", p.net.params[0]);
     }

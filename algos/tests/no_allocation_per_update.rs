@@ -90,6 +90,7 @@ fn drqn_updates_and_actions_do_not_allocate() {
         buffer_size: 500,
         train_start: 0,
         train_freq: 1,
+        replay_ratio: 0.0,
         trace_length: 8,
         batch_size: 8,
         burn_in: 4,

@@ -293,6 +293,8 @@ fn seeded_drqn_training_gives_the_same_greedy_policy_on_both_backends() {
             buffer_size: 20_000,
             train_start: 500,
             train_freq: 4,
+            replay_ratio: 0.0,
+            max_grad_norm: 0.0,
             target_update: 500,
             batch_size: 16,
             trace_length: 8,

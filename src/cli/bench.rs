@@ -34,7 +34,7 @@ enum BenchWhat {
 #[derive(Args)]
 struct TrainBenchArgs {
     /// the learner
-    #[arg(long, value_parser = enum_arg::<coopmerge::experiment::train::Algo>, default_value = "pqn", value_name = "dqn|ddqn|drqn|pqn")]
+    #[arg(long, value_parser = enum_arg::<coopmerge::experiment::train::Algo>, default_value = "pqn", value_name = "dqn|ddqn|drqn|pqn|rpqn")]
     algo: coopmerge::experiment::train::Algo,
     #[command(flatten)]
     obs: super::ObsArg,

@@ -37,7 +37,7 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Measure throughput
     Bench(bench::BenchArgs),
-    /// Train DQN, Double DQN, DRQN or PQN on merge-v0 and evaluate the result greedily
+    /// Train DQN, Double DQN, DRQN, PQN or recurrent PQN on merge-v0 and evaluate the result greedily
     Train(train::TrainArgs),
     /// Reproduce the paper: train RL, RL (FO) and belief RL, evaluate them and the four MCTS
     /// baselines on the same dense episodes, write the table and the figures

@@ -3,12 +3,12 @@
 
 use anyhow::Result;
 use clap::Args;
-use coopmerge::experiment::render::{render_run, render_scene};
+use coopmerge::experiment::render::{render_curves, render_run, render_scene};
 use coopmerge::model::scene::SceneFile;
 use std::path::PathBuf;
 
 #[derive(Args)]
-#[command(group = clap::ArgGroup::new("source").required(true).args(["scene", "run"]))]
+#[command(group = clap::ArgGroup::new("source").required(true).args(["scene", "run", "curves"]))]
 pub struct RenderArgs {
     /// a scene file (the `rollout` format)
     #[arg(long)]
@@ -16,6 +16,9 @@ pub struct RenderArgs {
     /// a `reproduce` output directory or a `train` run directory
     #[arg(long)]
     run: Option<PathBuf>,
+    /// train run directories whose learning curves to draw in one figure (repeatable)
+    #[arg(long, value_name = "DIR")]
+    curves: Vec<PathBuf>,
     /// evaluation episode of the run to draw (episode e starts from stream (eval seed, e))
     #[arg(long, default_value_t = 0)]
     episode: u64,
@@ -37,7 +40,15 @@ pub fn run(a: RenderArgs) -> Result<()> {
         eprintln!("wrote {}", a.out.display());
         return Ok(());
     }
-    let dir = a.run.as_ref().expect("clap requires --scene or --run");
+    if !a.curves.is_empty() {
+        render_curves(&a.curves, &a.out)?;
+        eprintln!("wrote {}", a.out.display());
+        return Ok(());
+    }
+    let dir = a
+        .run
+        .as_ref()
+        .expect("clap requires --scene, --run or --curves");
     let stats = render_run(dir, a.episode, a.policy.as_deref(), a.seed_index, &a.out)?;
     eprintln!(
         "wrote {} ({} steps, {})",

@@ -12,9 +12,10 @@ use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// dqn, ddqn (Double DQN, the reference's), drqn (recurrent; the [drqn] table) or pqn
-    /// (parallel Q-learning on 256 envs unless --envs; the [pqn] table)
-    #[arg(long, value_parser = enum_arg::<Algo>, value_name = "dqn|ddqn|drqn|pqn")]
+    /// dqn, ddqn (Double DQN, the reference's), drqn (recurrent; the [drqn] table), pqn
+    /// (parallel Q-learning on 256 envs unless --envs; the [pqn] table) or rpqn (recurrent PQN,
+    /// LSTM; the [pqn] table)
+    #[arg(long, value_parser = enum_arg::<Algo>, value_name = "dqn|ddqn|drqn|pqn|rpqn")]
     algo: Option<Algo>,
     #[command(flatten)]
     obs: ObsArg,

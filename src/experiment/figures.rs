@@ -1,5 +1,6 @@
 //! Figures of the paper, drawn with plotters: the results bar plots (paper Fig. 4, spec 11.2),
-//! the time-space diagram of one episode with the ego's belief (paper Fig. 3), and top-down
+//! the time-space diagram of one episode with the ego's belief (paper Fig. 3), training runs'
+//! learning curves (against env steps and wall time), and top-down
 //! renders of a scene or an episode (spec 14.1: the ego highlighted, every other car coloured
 //! (1 - c)·red + c·green). Text uses the bundled DejaVu Sans, so no system font is needed.
 //! Every file is drawn to a temporary name beside its target and renamed into place.
@@ -201,6 +202,157 @@ impl Still for Bars<'_> {
             BLACK.stroke_width(2),
         ))?;
         legend.draw(&Text::new("95 % interval", (x + 18, 27), font))?;
+        Ok(())
+    }
+}
+
+/// One logged point of a training run (a row of `metrics.csv`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurvePoint {
+    pub env_steps: u64,
+    pub wall_s: f64,
+    /// share of the training episodes of the log window that collided, %
+    pub collision_pct: f64,
+    /// share that timed out, %
+    pub timeout_pct: f64,
+}
+
+/// Parse the points of a run's `metrics.csv` (by its column names).
+pub fn curve_of_metrics(csv: &str) -> Result<Vec<CurvePoint>> {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .context("metrics.csv is empty")?
+        .split(',')
+        .collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("metrics.csv has no column {name}"))
+    };
+    let (steps, wall, coll, tout) = (
+        col("env_steps")?,
+        col("wall_s")?,
+        col("train/collision_rate")?,
+        col("train/timeout_rate")?,
+    );
+    lines
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let num = |k: usize| -> Result<f64> {
+                f.get(k)
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .with_context(|| format!("metrics.csv: bad row `{l}`"))
+            };
+            Ok(CurvePoint {
+                env_steps: num(steps)? as u64,
+                wall_s: num(wall)?,
+                collision_pct: 100.0 * num(coll)?,
+                timeout_pct: 100.0 * num(tout)?,
+            })
+        })
+        .collect()
+}
+
+/// Learning curves of one or more labelled runs: the training episodes' collision and
+/// time-out rates (a centred mean over 9 log rows) against env steps (top) and against wall
+/// time (bottom), one colour per run.
+pub fn learning_curves(runs: &[(String, Vec<CurvePoint>)], path: &Path) -> Result<()> {
+    ensure!(
+        runs.iter().any(|(_, p)| !p.is_empty()),
+        "{}: no logged points to draw",
+        path.display()
+    );
+    still(path, &Curves(runs))
+}
+
+struct Curves<'a>(&'a [(String, Vec<CurvePoint>)]);
+
+impl Still for Curves<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1200, 800)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let runs = self.0;
+        let (plots, legend) = root.split_vertically(root.dim_in_pixel().1 - 50);
+        let areas = plots.split_evenly((2, 2));
+        let max_steps = runs
+            .iter()
+            .flat_map(|(_, p)| p.iter().map(|q| q.env_steps as f64 / 1e6))
+            .fold(1e-6, f64::max);
+        let max_wall = runs
+            .iter()
+            .flat_map(|(_, p)| p.iter().map(|q| q.wall_s))
+            .fold(1e-6, f64::max);
+        type Pick = fn(&CurvePoint) -> f64;
+        let panels: [(&str, &str, f64, Pick, Pick); 4] = [
+            (
+                "collisions %",
+                "env steps (millions)",
+                max_steps,
+                |q| q.env_steps as f64 / 1e6,
+                |q| q.collision_pct,
+            ),
+            (
+                "time-outs %",
+                "env steps (millions)",
+                max_steps,
+                |q| q.env_steps as f64 / 1e6,
+                |q| q.timeout_pct,
+            ),
+            (
+                "collisions %",
+                "wall time (s)",
+                max_wall,
+                |q| q.wall_s,
+                |q| q.collision_pct,
+            ),
+            (
+                "time-outs %",
+                "wall time (s)",
+                max_wall,
+                |q| q.wall_s,
+                |q| q.timeout_pct,
+            ),
+        ];
+        for (area, (title, xlabel, xmax, x, y)) in areas.iter().zip(panels) {
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("training episodes: {title}"), (FONT, 18))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(48)
+                .build_cartesian_2d(0f64..xmax, 0f64..100f64)?;
+            chart
+                .configure_mesh()
+                .x_desc(xlabel)
+                .label_style((FONT, 13))
+                .draw()?;
+            for (i, (_, points)) in runs.iter().enumerate() {
+                // A centred mean over 9 log rows: a row holds the few episodes that ended in
+                // its window. Width 1, since plotters draws near-vertical wide strokes with
+                // spikes.
+                let smooth = (0..points.len()).map(|k| {
+                    let w = &points[k.saturating_sub(4)..(k + 5).min(points.len())];
+                    (x(&points[k]), w.iter().map(y).sum::<f64>() / w.len() as f64)
+                });
+                chart.draw_series(LineSeries::new(smooth, palette(i + 4).stroke_width(1)))?;
+            }
+        }
+        let font = (FONT, 15).into_font();
+        for (i, (label, _)) in runs.iter().enumerate() {
+            let x = 20 + 300 * i as i32;
+            legend.draw(&PathElement::new(
+                [(x, 25), (x + 24, 25)],
+                palette(i + 4).stroke_width(3),
+            ))?;
+            legend.draw(&Text::new(label.clone(), (x + 30, 17), font.clone()))?;
+        }
         Ok(())
     }
 }

@@ -17,6 +17,29 @@ use crate::model::scenario::DT;
 use crate::model::scene::SceneFile;
 use std::path::Path;
 
+/// The learning curves of the train run directories `dirs` in one figure (`.png` or `.svg`),
+/// each run labelled with its learner and observation (and its directory's name).
+pub fn render_curves(dirs: &[std::path::PathBuf], out: &Path) -> Result<()> {
+    let mut runs = Vec::new();
+    for dir in dirs {
+        let cfg = RunConfig::load(dir)?;
+        let path = dir.join("metrics.csv");
+        let csv = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: no metrics.csv", dir.display()))?;
+        let points = figures::curve_of_metrics(&csv).with_context(|| path.display().to_string())?;
+        let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("run");
+        runs.push((
+            format!(
+                "{} ({}), {name}",
+                cfg.train.algo.label(),
+                cfg.train.obs.name()
+            ),
+            points,
+        ));
+    }
+    figures::learning_curves(&runs, out)
+}
+
 /// Draw `scene` to `out`: a still of the scene, or for a `.gif` the episode that `rollout`
 /// (`keep` or `random`; default `keep`) drives from it.
 pub fn render_scene(scene: &SceneFile, rollout: Option<&str>, out: &Path) -> Result<()> {
@@ -104,6 +127,7 @@ fn run_policy(
         let label = match cfg.train.algo {
             Algo::Drqn => format!("DRQN, {obs}"),
             Algo::Pqn => format!("PQN, {obs}"),
+            Algo::Rpqn => format!("recurrent PQN, {obs}"),
             _ => obs.to_string(),
         };
         // The seed of the run's own final evaluation.

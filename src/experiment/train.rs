@@ -21,6 +21,7 @@ use coopmerge_algos::drqn::{Drqn, DrqnConfig};
 use coopmerge_algos::env::{EnvBatch, VecEnv as _};
 use coopmerge_algos::learner::{Learner, LearnerError, LearnerMetrics, TrainProgress, Trainer};
 use coopmerge_algos::pqn::{Pqn, PqnConfig};
+use coopmerge_algos::rpqn::RecurrentPqn;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -37,18 +38,22 @@ pub enum Algo {
     /// parallel Q-learning over many envs (LayerNorm MLP, Q(λ) rollouts, no replay and no
     /// target network; the `[pqn]` table)
     Pqn,
+    /// recurrent PQN: PQN over the LSTM Q-network, trained through each rollout from the
+    /// states it acted from (the `[pqn]` table, `lstm_hidden` and `lstm_dense`)
+    Rpqn,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 4] = [Algo::Dqn, Algo::Ddqn, Algo::Drqn, Algo::Pqn];
+    pub const ALL: [Algo; 5] = [Algo::Dqn, Algo::Ddqn, Algo::Drqn, Algo::Pqn, Algo::Rpqn];
 
-    /// The config name (`dqn`, `ddqn`, `drqn`, `pqn`).
+    /// The config name (`dqn`, `ddqn`, `drqn`, `pqn`, `rpqn`).
     pub fn name(self) -> &'static str {
         match self {
             Algo::Dqn => "dqn",
             Algo::Ddqn => "ddqn",
             Algo::Drqn => "drqn",
             Algo::Pqn => "pqn",
+            Algo::Rpqn => "rpqn",
         }
     }
 
@@ -59,6 +64,7 @@ impl Algo {
             Algo::Ddqn => "Double DQN",
             Algo::Drqn => "DRQN",
             Algo::Pqn => "PQN",
+            Algo::Rpqn => "recurrent PQN",
         }
     }
 
@@ -69,7 +75,7 @@ impl Algo {
     pub fn default_envs(self) -> usize {
         match self {
             Algo::Dqn | Algo::Ddqn | Algo::Drqn => 8,
-            Algo::Pqn => PQN_DEFAULT_ENVS,
+            Algo::Pqn | Algo::Rpqn => PQN_DEFAULT_ENVS,
         }
     }
 }
@@ -187,8 +193,12 @@ impl RunConfig {
             envs > 0 && t.threads > 0,
             "train.envs and train.threads must be at least 1"
         );
-        if t.algo == Algo::Pqn {
-            self.pqn.validate(envs)?;
+        if matches!(t.algo, Algo::Pqn | Algo::Rpqn) {
+            if t.algo == Algo::Rpqn {
+                self.pqn.validate_recurrent(envs)?;
+            } else {
+                self.pqn.validate(envs)?;
+            }
             let native = |b: &coopmerge_algos::backend::BackendConfig| {
                 b.kind == BackendKind::Native && b.device == DeviceKind::Cpu
             };
@@ -215,6 +225,16 @@ impl RunConfig {
                 && r.buffer_size > 0
                 && r.net.hidden > 0,
             "drqn.batch_size, train_freq, target_update, trace_length, buffer_size and net.hidden must be at least 1"
+        );
+        ensure!(
+            r.replay_ratio.is_finite() && r.replay_ratio >= 0.0,
+            "drqn.replay_ratio = {} must be 0 (use drqn.train_freq) or positive",
+            r.replay_ratio
+        );
+        ensure!(
+            r.max_grad_norm.is_finite() && r.max_grad_norm >= 0.0,
+            "drqn.max_grad_norm = {} must be 0 (no clipping) or positive",
+            r.max_grad_norm
         );
         if !t.curriculum.is_empty() {
             let total: u64 = t.curriculum.iter().map(|s| s.steps).sum();
@@ -266,6 +286,7 @@ enum Agent {
     Dqn(Box<Dqn>),
     Drqn(Box<Drqn>),
     Pqn(Box<Pqn>),
+    Rpqn(Box<RecurrentPqn>),
 }
 
 impl Agent {
@@ -293,6 +314,14 @@ impl Agent {
                 seed,
                 cfg.train.threads,
             )?)),
+            Algo::Rpqn => Agent::Rpqn(Box::new(RecurrentPqn::new(
+                obs_dim,
+                n_actions,
+                cfg.train.envs.expect("a finished config sets train.envs"),
+                cfg.pqn.clone(),
+                seed,
+                cfg.train.threads,
+            )?)),
         })
     }
 
@@ -301,6 +330,7 @@ impl Agent {
             Agent::Dqn(d) => d.as_mut(),
             Agent::Drqn(d) => d.as_mut(),
             Agent::Pqn(d) => d.as_mut(),
+            Agent::Rpqn(d) => d.as_mut(),
         }
     }
 
@@ -309,6 +339,7 @@ impl Agent {
             Agent::Dqn(d) => d.as_ref(),
             Agent::Drqn(d) => d.as_ref(),
             Agent::Pqn(d) => d.as_ref(),
+            Agent::Rpqn(d) => d.as_ref(),
         }
     }
 
@@ -316,7 +347,7 @@ impl Agent {
         match self {
             Agent::Dqn(d) => d.placement(),
             Agent::Drqn(d) => d.placement(),
-            Agent::Pqn(_) => "native".into(),
+            Agent::Pqn(_) | Agent::Rpqn(_) => "native".into(),
         }
     }
 
@@ -325,6 +356,7 @@ impl Agent {
             Agent::Dqn(d) => d.set_exploration_schedule(origin, span),
             Agent::Drqn(d) => d.set_exploration_schedule(origin, span),
             Agent::Pqn(d) => d.set_exploration_schedule(origin, span),
+            Agent::Rpqn(d) => d.set_exploration_schedule(origin, span),
         }
     }
 
@@ -333,7 +365,7 @@ impl Agent {
             Agent::Dqn(d) => d.clear_replay(),
             Agent::Drqn(d) => d.clear_replay(),
             // No replay: each rollout is learned from once and dropped.
-            Agent::Pqn(_) => {}
+            Agent::Pqn(_) | Agent::Rpqn(_) => {}
         }
     }
 
@@ -343,6 +375,7 @@ impl Agent {
             Agent::Dqn(d) => d.online().to_safetensors(),
             Agent::Drqn(d) => d.online().to_safetensors(),
             Agent::Pqn(d) => d.online().to_safetensors(),
+            Agent::Rpqn(d) => d.online().to_safetensors(),
         }
     }
 
@@ -355,6 +388,7 @@ impl Agent {
                 [net.lstm, net.head.params].concat()
             }
             Agent::Pqn(d) => d.online().params.clone(),
+            Agent::Rpqn(d) => d.params(),
         }
     }
 
@@ -363,6 +397,7 @@ impl Agent {
             Agent::Dqn(d) => d.set_online(p)?,
             Agent::Drqn(d) => d.set_online(p)?,
             Agent::Pqn(d) => d.set_online(p)?,
+            Agent::Rpqn(d) => d.set_online(p)?,
         }
         Ok(())
     }
@@ -708,6 +743,20 @@ pub fn train_run(
     if let Some(best) = &state.best_params {
         // The reference restores the best-evaluated weights at the end (spec 9.2).
         agent.set_params(best)?;
+    }
+    #[cfg(feature = "figures")]
+    {
+        // The run's learning curves beside its metrics (a run too short to log has none).
+        let points = super::figures::curve_of_metrics(&state.metrics)?;
+        if !points.is_empty() {
+            let runs = [(format!("{} ({})", t.algo.label(), t.obs.name()), points)];
+            for ext in ["png", "svg"] {
+                super::figures::learning_curves(
+                    &runs,
+                    &dir.join(format!("learning_curves.{ext}")),
+                )?;
+            }
+        }
     }
     let policy_path = dir.join(POLICY_FILE);
     write_atomic(&policy_path, &agent.policy_bytes())?;
