@@ -1,5 +1,8 @@
 //! The greedy choice's tie rule, in one place for every learner, policy and planner: the index
-//! of the first maximum (strict `>`), as Julia's `argmax` and so the reference choose.
+//! of the first maximum (strict `>`), as Julia's `argmax` and so the reference choose; and the
+//! ε-greedy choice over a batch of Q-value rows that every learner acts with.
+
+use rand::RngExt;
 
 /// Index of the first maximum of `values` (0 for none; a NaN is never greater, so it is
 /// chosen only where it stands first and nothing beats it).
@@ -17,6 +20,25 @@ pub fn argmax_first<T: PartialOrd>(values: impl IntoIterator<Item = T>) -> usize
         }
     }
     best
+}
+
+/// ε-greedy actions for the `actions.len()` rows of `q` ([rows x n_actions]): a uniform
+/// action with probability `eps`, else `argmax_first` of the row. With `eps` = 0 nothing is
+/// drawn from `rng`, so greedy acting leaves the learner's stream where it was.
+pub fn epsilon_greedy(
+    q: &[f32],
+    n_actions: usize,
+    eps: f64,
+    rng: &mut rand_xoshiro::Xoshiro256PlusPlus,
+    actions: &mut [u8],
+) {
+    for (i, a) in actions.iter_mut().enumerate() {
+        *a = if eps > 0.0 && rng.random::<f64>() < eps {
+            rng.random_range(0..n_actions) as u8
+        } else {
+            argmax_first(&q[i * n_actions..(i + 1) * n_actions]) as u8
+        };
+    }
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //! every `train_freq` env steps, a hard target copy every `target_update` env steps, and the
 //! loss. Defaults are the reference's settings (spec 9.1); `double_q` turns Double DQN on.
 
-use crate::argmax::argmax_first;
+use crate::argmax::{argmax_first, epsilon_greedy};
 use crate::backend::{BackendConfig, BackendError, MlpPair, PairState, Which};
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
@@ -15,7 +15,7 @@ use crate::qnet::{huber, QNet, QNetConfig};
 use crate::replay::{
     Batch, PrioritizedConfig, PrioritizedReplay, Replay, ReplayState, Transition, UniformReplay,
 };
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use std::path::Path;
 
@@ -468,13 +468,7 @@ impl Learner for Dqn {
             self.epsilon()
         };
         let q = self.nets.forward(Which::Online, obs, n);
-        for (i, a) in actions.iter_mut().enumerate().take(n) {
-            *a = if eps > 0.0 && self.rng.random::<f64>() < eps {
-                self.rng.random_range(0..self.n_actions) as u8
-            } else {
-                argmax_first(&q[i * self.n_actions..(i + 1) * self.n_actions]) as u8
-            };
-        }
+        epsilon_greedy(q, self.n_actions, eps, &mut self.rng, &mut actions[..n]);
     }
 
     fn observe(&mut self, obs: &[f32], actions: &[u8], out: &EnvBatch) {

@@ -10,7 +10,7 @@
 //! `SHARD_ROWS` rows whose results are combined in shard order, so the bits do not depend on the
 //! thread count; the threads only decide who computes which shard.
 
-use crate::argmax::argmax_first;
+use crate::argmax::epsilon_greedy;
 use crate::checkpoint::{
     read_json, read_safetensors, take, to_safetensors, write_atomic, CheckpointError, Tensors,
     FORMAT_VERSION,
@@ -488,6 +488,14 @@ pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
     Some(norm)
 }
 
+/// Shuffle `order` in place (Fisher-Yates) with the learner's own stream.
+pub(crate) fn shuffle(order: &mut [u32], rng: &mut Xoshiro256PlusPlus) {
+    for i in (1..order.len()).rev() {
+        let j = rng.random_range(0..=i);
+        order.swap(i, j);
+    }
+}
+
 /// The step size after `env_steps` of `cfg.max_steps`: decayed linearly to 0 with
 /// `anneal_lr`.
 pub(crate) fn learning_rate(cfg: &PqnConfig, env_steps: u64) -> f32 {
@@ -754,11 +762,7 @@ impl Pqn {
         let mb = cells / self.cfg.minibatches;
         let mut last = None;
         for _ in 0..self.cfg.epochs {
-            // Fisher-Yates with the learner's own stream.
-            for i in (1..cells).rev() {
-                let j = self.rng.random_range(0..=i);
-                self.order.swap(i, j);
-            }
+            shuffle(&mut self.order[..cells], &mut self.rng);
             for k in 0..self.cfg.minibatches {
                 let (loss, q) =
                     self.gradient_step(k * mb, (k + 1) * mb)
@@ -781,16 +785,14 @@ impl Pqn {
 impl Learner for Pqn {
     fn act(&mut self, obs: &[f32], n: usize, explore: bool, actions: &mut [u8]) {
         self.forward_rows(obs, n);
-        let eps = self.epsilon();
-        let na = self.n_actions;
-        for r in 0..n {
-            let q = &self.q[r * na..(r + 1) * na];
-            actions[r] = if explore && self.rng.random::<f64>() < eps {
-                self.rng.random_range(0..na) as u8
-            } else {
-                argmax_first(q) as u8
-            };
-        }
+        let eps = if explore { self.epsilon() } else { 0.0 };
+        epsilon_greedy(
+            &self.q[..n * self.n_actions],
+            self.n_actions,
+            eps,
+            &mut self.rng,
+            &mut actions[..n],
+        );
         self.acted = explore && n == self.n_envs;
         if self.acted {
             for r in 0..n {

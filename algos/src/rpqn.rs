@@ -7,7 +7,7 @@
 //! restarts the state at the episode starts inside the rollout, and back-propagates through the
 //! whole rollout. A minibatch is a set of envs (whole sequences), not of transitions.
 
-use crate::argmax::argmax_first;
+use crate::argmax::epsilon_greedy;
 use crate::checkpoint::{
     read_json, read_safetensors, take, CheckpointError, Tensors, FORMAT_VERSION,
 };
@@ -16,10 +16,10 @@ use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerError, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
 use crate::pqn::{
-    check_permutation, clip_global_norm, learning_rate, write_checkpoint, OptimizerState,
+    check_permutation, clip_global_norm, learning_rate, shuffle, write_checkpoint, OptimizerState,
     PqnConfig, PqnConfigError, Rollout, RolloutMeta,
 };
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use std::path::Path;
 
@@ -278,10 +278,7 @@ impl RecurrentPqn {
         let mb = n / k;
         let mut last = None;
         for _ in 0..self.cfg.epochs {
-            for i in (1..n).rev() {
-                let j = self.rng.random_range(0..=i);
-                self.order.swap(i, j);
-            }
+            shuffle(&mut self.order, &mut self.rng);
             for m in 0..k {
                 let step = self.gradient_step(m * mb, (m + 1) * mb);
                 let (loss, q) = step.ok_or(LearnerError::NonFinite {
@@ -308,15 +305,14 @@ impl Learner for RecurrentPqn {
             self.n_envs
         );
         self.act_all(obs);
-        let (eps, na) = (self.epsilon(), self.n_actions);
-        for e in 0..n {
-            let q = &self.act_ws.q()[e * na..(e + 1) * na];
-            actions[e] = if explore && self.rng.random::<f64>() < eps {
-                self.rng.random_range(0..na) as u8
-            } else {
-                argmax_first(q) as u8
-            };
-        }
+        let eps = if explore { self.epsilon() } else { 0.0 };
+        epsilon_greedy(
+            self.act_ws.q(),
+            self.n_actions,
+            eps,
+            &mut self.rng,
+            &mut actions[..n],
+        );
         self.acted = true;
     }
 
