@@ -744,20 +744,6 @@ pub fn train_run(
         // The reference restores the best-evaluated weights at the end (spec 9.2).
         agent.set_params(best)?;
     }
-    #[cfg(feature = "figures")]
-    {
-        // The run's learning curves beside its metrics (a run too short to log has none).
-        let points = super::figures::curve_of_metrics(&state.metrics)?;
-        if !points.is_empty() {
-            let runs = [(format!("{} ({})", t.algo.label(), t.obs.name()), points)];
-            for ext in ["png", "svg"] {
-                super::figures::learning_curves(
-                    &runs,
-                    &dir.join(format!("learning_curves.{ext}")),
-                )?;
-            }
-        }
-    }
     let policy_path = dir.join(POLICY_FILE);
     write_atomic(&policy_path, &agent.policy_bytes())?;
     obs.note(&format!(
@@ -785,7 +771,28 @@ pub fn train_run(
         &dir.join(REPORT_FILE),
         serde_json::to_string_pretty(&report.json())?.as_bytes(),
     )?;
+    // Drawn from metrics.csv once the run's results are safe: a figure that cannot be drawn
+    // costs the figure, not the run.
+    #[cfg(feature = "figures")]
+    if let Err(e) = write_learning_curves(dir, &t, &state.metrics) {
+        obs.note(&format!("learning curves not drawn: {e}"));
+    }
     Ok(report)
+}
+
+/// `learning_curves.png` and `.svg` of a run from its metrics (none for a run too short to
+/// log a row).
+#[cfg(feature = "figures")]
+fn write_learning_curves(dir: &Path, t: &TrainSettings, metrics: &str) -> Result<()> {
+    let points = super::figures::curve_of_metrics(metrics)?;
+    if points.is_empty() {
+        return Ok(());
+    }
+    let runs = [(format!("{} ({})", t.algo.label(), t.obs.name()), points)];
+    for ext in ["png", "svg"] {
+        super::figures::learning_curves(&runs, &dir.join(format!("learning_curves.{ext}")))?;
+    }
+    Ok(())
 }
 
 /// Train `run` in `dir` unless that run is finished there; an interrupted one continues from its
