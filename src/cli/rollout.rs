@@ -11,7 +11,9 @@ use coopmerge::model::geometry::Lane;
 use coopmerge::model::observation::OBS_DIM;
 use coopmerge::model::scenario::Scenario;
 use coopmerge::model::scene::SceneFile;
+use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
+use coopmerge::vecenv::{Autoreset, Engine, StepBatch, VecEnv};
 use rand::RngExt;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -19,8 +21,19 @@ use std::path::PathBuf;
 #[derive(Args)]
 pub struct RolloutArgs {
     /// scene file (JSON): {"ego":{"lane":"merge","s":35.0,"v":5.0,"a":0.0}, "cars":[...], "observe_cooperation":false}
-    #[arg(long)]
-    scene: PathBuf,
+    #[arg(
+        long,
+        required_unless_present = "episode_seed",
+        conflicts_with = "episode_seed"
+    )]
+    scene: Option<PathBuf>,
+    /// start instead from the episode that env --env of a `VecEnv` begins after `reset(S)`
+    /// (the episode Python's `MergeEnv().reset(seed=S)` starts, for env 0)
+    #[arg(long, value_name = "S")]
+    episode_seed: Option<u64>,
+    /// which env of that `VecEnv` (stream (S, I) of rng.rs's rule)
+    #[arg(long, value_name = "I", default_value_t = 0, requires = "episode_seed")]
+    env: usize,
     /// comma-separated actions in 1..=7, applied in order (the rollout stops when they run out)
     #[arg(
         long,
@@ -160,9 +173,7 @@ fn print_line(l: &Line, json: bool) -> Result<()> {
 }
 
 pub fn run(a: RolloutArgs) -> Result<()> {
-    let scene = SceneFile::load(&a.scene)?;
     let mut cfg = a.scenario.resolve()?;
-    cfg.observe_cooperation = scene.observe_cooperation;
     if let Some(list) = &a.actions {
         if let Some((i, bad)) = list.iter().enumerate().find(|(_, &x)| !is_valid(x)) {
             bail!(
@@ -171,8 +182,27 @@ pub fn run(a: RolloutArgs) -> Result<()> {
             );
         }
     }
-    let mut sc = scene.to_scenario();
-    let mut belief = cfg.belief.as_ref().map(Belief::new);
+    let (mut sc, mut belief) = match (&a.scene, a.episode_seed) {
+        (Some(path), _) => {
+            let scene = SceneFile::load(path)?;
+            cfg.observe_cooperation = scene.observe_cooperation;
+            (scene.to_scenario(), cfg.belief.as_ref().map(Belief::new))
+        }
+        (None, Some(seed)) => {
+            // The env's own first episode (burn-in and all), and its belief after the burn-in.
+            let n = a.env.checked_add(1).context("--env: too large")?;
+            let mut env = VecEnv::new(
+                cfg.clone(),
+                n,
+                Engine::Scalar,
+                Autoreset::Disabled,
+                Par::Seq,
+            )?;
+            env.reset(seed, &mut StepBatch::new(n))?;
+            (env.scenario(a.env), env.belief(a.env).cloned())
+        }
+        (None, None) => bail!("give --scene or --episode-seed"),
+    };
     print_line(&state_line(&sc, &cfg, belief.as_ref(), 0), a.json)?;
     let mut rng = stream(a.seed, 0, Domain::Policy);
     let max_steps = a.max_steps.unwrap_or(cfg.time_limit);

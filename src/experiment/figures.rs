@@ -632,6 +632,21 @@ pub fn scene(sc: &Scenario, path: &Path) -> Result<()> {
     )
 }
 
+/// One top-down frame as an RGB image in memory, row-major `height x width x 3` bytes, with
+/// its `(width, height)` in pixels: the frame `scene` writes to a PNG, for Gymnasium's
+/// `render_mode="rgb_array"`. `belief` (one estimate per car) is printed above the cars.
+pub fn scene_rgb(sc: &Scenario, belief: Option<&[f64]>) -> Result<(Vec<u8>, (u32, u32))> {
+    register_font();
+    let (w, h) = view_size();
+    let mut buf = vec![0u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw_scene(&root, sc, belief, &frame_caption(sc, DT))?;
+        root.present()?;
+    }
+    Ok((buf, (w, h)))
+}
+
 struct Top<'a> {
     sc: &'a Scenario,
     belief: Option<&'a [f64]>,

@@ -773,26 +773,43 @@ impl VecEnv {
     /// Re-seed env i with the explicit 64-bit stream seed `seeds[i]`
     /// (`Xoshiro256PlusPlus::seed_from_u64`) and start new episodes.
     pub fn reset_with_seeds(&mut self, seeds: &[u64], out: &mut StepBatch) -> Result<(), EnvError> {
+        let mask = vec![true; self.n_envs];
+        self.reset_envs_with_seeds(&mask, seeds, out)
+    }
+
+    /// Re-seed the envs where `mask[i]` with the stream seed `seeds[i]` and start new episodes
+    /// there; the other envs (and their entries of `seeds`) are left as they are. Gymnasium's
+    /// `reset(seed=..., options={"reset_mask": ...})` of a vector env with autoreset disabled.
+    pub fn reset_envs_with_seeds(
+        &mut self,
+        mask: &[bool],
+        seeds: &[u64],
+        out: &mut StepBatch,
+    ) -> Result<(), EnvError> {
         use rand::SeedableRng;
         self.check_batch(out)?;
-        if seeds.len() != self.n_envs {
-            return Err(EnvError::ShapeMismatch {
-                expected: self.n_envs,
-                got: seeds.len(),
-            });
+        for len in [seeds.len(), mask.len()] {
+            if len != self.n_envs {
+                return Err(EnvError::ShapeMismatch {
+                    expected: self.n_envs,
+                    got: len,
+                });
+            }
         }
         let mut i = 0;
         match &mut self.state {
             State::Scalar(slots) => {
                 for s in slots.iter_mut() {
-                    s.book.rng = Rng::seed_from_u64(seeds[i]);
+                    if mask[i] {
+                        s.book.rng = Rng::seed_from_u64(seeds[i]);
+                    }
                     i += 1;
                 }
             }
             State::Batch(chunks) => {
                 for c in chunks.iter_mut() {
                     for b in c.books.iter_mut() {
-                        if i < seeds.len() {
+                        if i < seeds.len() && mask[i] {
                             b.rng = Rng::seed_from_u64(seeds[i]);
                         }
                         i += 1;
@@ -800,8 +817,8 @@ impl VecEnv {
                 }
             }
         }
-        let mask = vec![1u8; self.n_envs];
-        self.reset_masked(&mask, out);
+        let m: Vec<u8> = mask.iter().map(|&b| b as u8).collect();
+        self.reset_masked(&m, out);
         Ok(())
     }
 
