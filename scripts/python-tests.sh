@@ -35,6 +35,7 @@ echo "python-tests: pip install ./python (maturin builds the extension module) (
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation \
   --force-reinstall --no-deps ./python
 export COOPMERGE_BIN="${COOPMERGE_BIN:-$root/target/release/coopmerge}"
-cd python
+# From the repository root, not from python/: there `import coopmerge` would find the source
+# folder python/coopmerge (without the compiled module) before the installed package.
 echo "python-tests: pytest ($(date -u +%T))"
-"$venv/bin/python" -m pytest tests -q -p no:cacheprovider
+"$venv/bin/python" -m pytest python/tests -q -p no:cacheprovider
