@@ -275,17 +275,15 @@ impl VecEnvCore {
     fn env_steps(&self) -> u64 {
         self.env.env_steps()
     }
-    /// The largest observation value of each slot that the scenario can produce (see
-    /// `coopmerge/env.py`), computed by Rust only for the car speeds, which depend on the config.
+    /// The fastest a main-lane car can go under this config, m/s, for the observation bounds
+    /// (`coopmerge/env.py`): a C-IDM driver never exceeds the larger of its desired speed and
+    /// its initial speed (taken at mean + 10 standard deviations).
     #[getter]
     fn max_car_speed(&self) -> f64 {
-        use coopmerge::model::config::DesiredSpeed;
         let c = self.env.config();
-        let desired = match c.desired_speed {
-            DesiredSpeed::Constant(v) => v,
-            _ => 6.0,
-        };
-        desired.max(c.initial_speed_mean + 10.0 * c.initial_speed_std)
+        c.desired_speed
+            .max()
+            .max(c.initial_speed_mean + 10.0 * c.initial_speed_std)
     }
     #[getter]
     fn ego_initial_speed(&self) -> f64 {

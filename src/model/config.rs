@@ -49,6 +49,9 @@ impl Traffic {
     }
 }
 
+/// The desired speeds the `Reference` and `Uniform` draws choose from, m/s (spec 8.1 step 6).
+pub const DESIRED_SPEEDS: [f64; 3] = [4.0, 5.0, 6.0];
+
 /// How each main-lane driver's desired speed is drawn (spec 8.1 step 6, paper-versus-code #8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
@@ -59,6 +62,16 @@ pub enum DesiredSpeed {
     Uniform,
     /// Every driver the same desired speed, m/s (the reference's `:fast` is 15).
     Constant(f64),
+}
+
+impl DesiredSpeed {
+    /// The largest desired speed a driver can draw, m/s.
+    pub fn max(self) -> f64 {
+        match self {
+            DesiredSpeed::Reference | DesiredSpeed::Uniform => DESIRED_SPEEDS[2],
+            DesiredSpeed::Constant(v) => v,
+        }
+    }
 }
 
 /// How each main-lane driver's cooperation level c is drawn (spec 8.1 step 6, #9).

@@ -9,7 +9,9 @@
 use crate::model::action::{action_map, is_valid};
 use crate::model::cidm::{cidm_accelerations_sorted, sort_by_position, Cars, EgoView};
 use crate::model::collision::vehicles_collide;
-use crate::model::config::{Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, MAX_CARS};
+use crate::model::config::{
+    Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, DESIRED_SPEEDS, MAX_CARS,
+};
 use crate::model::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
 use crate::model::observation::{features_raw, neighbours_sorted, normalise, OBS_DIM};
 use rand::RngExt;
@@ -412,14 +414,14 @@ impl Scenario {
                 DesiredSpeed::Reference => {
                     let u: f64 = rng.random();
                     if u < 0.2 {
-                        4.0
+                        DESIRED_SPEEDS[0]
                     } else if u < 0.5 {
-                        5.0
+                        DESIRED_SPEEDS[1]
                     } else {
-                        6.0
+                        DESIRED_SPEEDS[2]
                     }
                 }
-                DesiredSpeed::Uniform => [4.0, 5.0, 6.0][rng.random_range(0..3usize)],
+                DesiredSpeed::Uniform => DESIRED_SPEEDS[rng.random_range(0..3usize)],
                 DesiredSpeed::Constant(v) => v,
             };
             sc.cooperation[k] = match cfg.cooperation {
