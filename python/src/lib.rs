@@ -406,13 +406,6 @@ impl VecEnvCore {
         ))
     }
 
-    /// The current observation of every env (`num_envs x 15`).
-    fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let mut rows = vec![0.0f32; self.env.n_envs() * OBS_DIM];
-        self.env.current_obs(&mut rows);
-        self.obs_array(py, &rows)
-    }
-
     /// Env `i`'s belief: the estimated cooperation level of each main-lane car, or None without
     /// a belief filter.
     fn belief(&self, i: usize) -> PyResult<Option<Vec<f64>>> {
@@ -440,13 +433,6 @@ impl VecEnvCore {
         let img = Array3::from_shape_vec((h as usize, w as usize, 3), buf)
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         Ok(img.into_pyarray(py))
-    }
-
-    /// Env `i`'s scenario as JSON (ego and cars: lane, s, v, a; cooperation levels).
-    fn scenario_json(&self, i: usize) -> PyResult<String> {
-        self.check_index(i)?;
-        serde_json::to_string(&self.env.scenario(i))
-            .map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
 }
 
