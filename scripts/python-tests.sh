@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Builds and installs the Python package (python/, pyo3 + maturin) into a virtual environment
 # as a user's `pip install ./python` does, with the pinned test clients of
-# python/requirements-test.txt (Gymnasium, Stable-Baselines3 with torch, pytest), then runs its
-# pytest suite. Idempotent: a second run reuses the environment and rebuilds the package.
+# python/requirements-test.txt (Gymnasium, Stable-Baselines3 with torch, Ray Tune, Optuna,
+# pytest), then runs its pytest suite (the Ray tests start a multi-node cluster on this
+# machine). Idempotent: a second run reuses the environment and rebuilds the package.
 #
 # The suite compares the Python envs with the `coopmerge` CLI, which it finds at
 # target/release/coopmerge (or $COOPMERGE_BIN): run `cargo build --release` first.

@@ -16,7 +16,7 @@ from coopmerge._cpu import check_cpu as _check_cpu
 _check_cpu()
 
 from coopmerge._coopmerge import ACTION_NAMES, N_ACTIONS, OBS_DIM, SCENARIO_ID, build_info, env_stream_seed  # noqa: E402
-from coopmerge.api import evaluate, reproduce, train  # noqa: E402
+from coopmerge.api import ablation, evaluate, reproduce, train  # noqa: E402
 from coopmerge.env import MergeEnv, MergeVectorEnv, observation_space  # noqa: E402
 from coopmerge.registration import ENV_ID, register_envs  # noqa: E402
 
@@ -25,6 +25,7 @@ register_envs()
 __version__ = "0.1.0"
 __all__ = [
     "ACTION_NAMES",
+    "ablation",
     "ENV_ID",
     "MergeEnv",
     "MergeVectorEnv",

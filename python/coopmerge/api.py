@@ -1,5 +1,5 @@
-"""Training, evaluation and the paper's reproduction from Python: the same library functions
-the CLI's `train`, `eval` and `reproduce` call (coopmerge::experiment), with the GIL released
+"""Training, evaluation, the paper's reproduction and the ablation grid from Python: the same
+library functions the CLI's `train`, `eval`, `reproduce` and `ablation` call (coopmerge::experiment), with the GIL released
 while they run, returning the summaries the CLI prints as dicts."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 from coopmerge import _coopmerge
 from coopmerge._config import overrides, scenario_json
 
-__all__ = ["train", "evaluate", "reproduce"]
+__all__ = ["train", "evaluate", "reproduce", "ablation"]
 
 PathLike = str | os.PathLike
 
@@ -112,4 +112,22 @@ def reproduce(
     resumes. Returns the rows, the Markdown table and the wall time."""
     file, sets = _sources(config, values, "reproduce")
     summary = _coopmerge.reproduce_json(os.fspath(out), file, sets, quick, "coopmerge.reproduce (Python)", verbose)
+    return json.loads(summary)
+
+
+def ablation(
+    config: PathLike | Mapping[str, Any],
+    out: PathLike,
+    *,
+    verbose: bool = False,
+    **values: Any,
+) -> dict[str, Any]:
+    """Run an ablation grid on this machine, as `coopmerge ablation --config ... --out out`:
+    every (cell, seed) trained and evaluated, `ablation.parallel` at a time, then `ablation.csv`,
+    `ablation-timings.csv` and `ablation.md` written. `config` is a grid TOML or its tables as a
+    dict; `values` override it (`ablation(cfg, out, seeds=[0, 1])` is `ablation.seeds`). Rerun to
+    resume. `coopmerge.sweep.sweep` runs the same grid on a Ray cluster. Returns the report's
+    Markdown and every run's evaluation."""
+    file, sets = _sources(config, values, "ablation")
+    summary = _coopmerge.ablation_json(os.fspath(out), file, sets, "coopmerge.ablation (Python)", verbose)
     return json.loads(summary)

@@ -1,5 +1,5 @@
 //! The extension module `coopmerge._coopmerge`: the batch engine's `VecEnv` (spec 2-8 through
-//! `coopmerge::vecenv`) and the experiment layer's `train`, `evaluate` and `reproduce` for
+//! `coopmerge::vecenv`) and the experiment layer's `train`, `evaluate`, `reproduce` and `ablation` for
 //! Python, with numpy arrays in and out and the GIL released while Rust works. The Gymnasium
 //! classes around it are Python (`coopmerge/env.py`); this file only moves data and errors.
 //!
@@ -11,6 +11,7 @@
 //! empty, so the workspace builds and tests on a machine without Python.
 #![cfg(feature = "python")]
 
+use coopmerge::experiment::ablation::{self, AblationConfig};
 use coopmerge::experiment::error::ExperimentError;
 use coopmerge::experiment::evaluate::{evaluate as evaluate_policy, EvalRequest};
 use coopmerge::experiment::observer::{Observer, Silent, Task};
@@ -586,6 +587,155 @@ fn reproduce_json(
     serde_json::to_string(&summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
 
+// ---------------------------------------------------------------------------------------------
+// The ablation grid, in the three steps a sweep's driver and workers call
+// (coopmerge::experiment::ablation: prepare, run_one, report)
+
+/// The sources of a grid: the TOML file `config` (optional here: a dict from Python arrives as
+/// `sets`), then `sets`.
+fn ablation_config(
+    config: Option<PathBuf>,
+    sets: &[String],
+) -> Result<AblationConfig, ExperimentError> {
+    let config = path_opt(config);
+    AblationConfig::resolve_sources(&Sources {
+        file: config.as_deref(),
+        values: Vec::new(),
+        sets,
+    })
+}
+
+fn json_of(value: &impl serde::Serialize) -> PyResult<String> {
+    serde_json::to_string(value).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// Run the whole grid here (`coopmerge ablation`), `ablation.parallel` runs at a time. Returns
+/// the summary (report Markdown, every run's evaluation) as JSON.
+#[pyfunction]
+#[pyo3(signature = (out, config=None, sets=Vec::new(), command="coopmerge.ablation (Python)", verbose=false))]
+fn ablation_json(
+    py: Python<'_>,
+    out: PathBuf,
+    config: Option<PathBuf>,
+    sets: Vec<String>,
+    command: &str,
+    verbose: bool,
+) -> PyResult<String> {
+    let log = Log { verbose };
+    let summary = py
+        .detach(|| {
+            let cfg = ablation_config(config, &sets)?;
+            ablation::ablation(&cfg, &out, command, &log)
+        })
+        .map_err(experiment_error)?;
+    json_of(&summary)
+}
+
+/// A sweep's first step: resolve the grid, claim `out` for it (`config.toml`, `command.txt`;
+/// a directory holding another grid is refused) and list its runs. Returns JSON:
+/// `{"config_toml": the resolved grid, "runs": [{"cell", "cell_name", "seed", "name",
+/// "finished"}]}`, `cell` being the index into `ablation.cells`.
+#[pyfunction]
+#[pyo3(signature = (out, config=None, sets=Vec::new(), command="coopmerge.sweep (Python)"))]
+fn ablation_prepare(
+    out: PathBuf,
+    config: Option<PathBuf>,
+    sets: Vec<String>,
+    command: &str,
+) -> PyResult<String> {
+    let (cfg, runs) = (|| {
+        let cfg = ablation_config(config, &sets)?;
+        let runs = ablation::prepare(&cfg, &out, command)?;
+        Ok((cfg, runs))
+    })()
+    .map_err(experiment_error)?;
+    let text = toml::to_string(&cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let runs: Vec<serde_json::Value> = runs
+        .iter()
+        .map(|(cell, seed, done)| {
+            let index = cfg.ablation.cells.iter().position(|c| c == cell);
+            serde_json::json!({
+                "cell": index,
+                "cell_name": cell.name(),
+                "seed": seed,
+                "name": ablation::run_name(*cell, *seed),
+                "finished": done.is_some(),
+            })
+        })
+        .collect();
+    json_of(&serde_json::json!({ "config_toml": text, "runs": runs }))
+}
+
+/// A sweep worker's step: train and evaluate the run (`ablation.cells[cell]`, `seed`) of the
+/// resolved grid `config_toml` in `out/runs/NAME/` (any directory: the worker's own), the
+/// function `coopmerge ablation` runs for each run. Returns the run's evaluation as JSON.
+#[pyfunction]
+#[pyo3(signature = (config_toml, cell, seed, out, verbose=false))]
+fn ablation_run(
+    py: Python<'_>,
+    config_toml: &str,
+    cell: usize,
+    seed: u64,
+    out: PathBuf,
+    verbose: bool,
+) -> PyResult<String> {
+    let log = Log { verbose };
+    let eval = py
+        .detach(|| {
+            let cfg = AblationConfig::from_resolved_toml(config_toml)?;
+            let Some(&c) = cfg.ablation.cells.get(cell) else {
+                return Err(ExperimentError::Invalid(format!(
+                    "ablation_run: cell {cell} does not exist (the grid has {} cells)",
+                    cfg.ablation.cells.len()
+                )));
+            };
+            let label = format!("{} seed {seed}", c.name());
+            ablation::run_one(&cfg, &out, c, seed, &label, &log)
+        })
+        .map_err(experiment_error)?;
+    json_of(&eval)
+}
+
+/// A sweep's last step: the report of the finished grid in `out` (`ablation.csv`,
+/// `ablation-timings.csv`, `ablation.md`), recomputed from the runs' files, as JSON.
+#[pyfunction]
+#[pyo3(signature = (config_toml, out, command="coopmerge.sweep (Python)"))]
+fn ablation_report(config_toml: &str, out: PathBuf, command: &str) -> PyResult<String> {
+    let summary = AblationConfig::from_resolved_toml(config_toml)
+        .and_then(|cfg| ablation::report(&cfg, &out, command))
+        .map_err(experiment_error)?;
+    json_of(&summary)
+}
+
+/// The run config of `coopmerge train --config FILE --set ...`, resolved and checked, as the TOML
+/// a run directory's `config.toml` holds (every key, the defaults included). A search's driver
+/// checks its base config and writes its best one with it.
+#[pyfunction]
+#[pyo3(signature = (config=None, sets=Vec::new()))]
+fn run_config_toml(config: Option<PathBuf>, sets: Vec<String>) -> PyResult<String> {
+    let config = path_opt(config);
+    let sources = Sources {
+        file: config.as_deref(),
+        values: Vec::new(),
+        sets: &sets,
+    };
+    let cfg = (|| {
+        let mut cfg: RunConfig = sources.resolve(RunConfig::defaults_tree(), "run config")?;
+        cfg.finish()?;
+        Ok(cfg)
+    })()
+    .map_err(experiment_error)?;
+    toml::to_string(&cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// A JSON object as a TOML document (tables for objects), for the configs Python writes.
+#[pyfunction]
+fn toml_of_json(json: &str) -> PyResult<String> {
+    let value: toml::Value = serde_json::from_str(json)
+        .map_err(|e| PyValueError::new_err(format!("toml_of_json: {e}")))?;
+    toml::to_string(&value).map_err(|e| PyValueError::new_err(format!("toml_of_json: {e}")))
+}
+
 /// What this build of the module was compiled for: the target CPU features the SIMD kernels
 /// use (checked against the running CPU by `coopmerge/_cpu.py` before this module loads).
 #[pyfunction]
@@ -609,6 +759,12 @@ fn _coopmerge(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;
     m.add_function(wrap_pyfunction!(reproduce_json, m)?)?;
     m.add_function(wrap_pyfunction!(build_info, m)?)?;
+    m.add_function(wrap_pyfunction!(ablation_json, m)?)?;
+    m.add_function(wrap_pyfunction!(ablation_prepare, m)?)?;
+    m.add_function(wrap_pyfunction!(ablation_run, m)?)?;
+    m.add_function(wrap_pyfunction!(ablation_report, m)?)?;
+    m.add_function(wrap_pyfunction!(run_config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(toml_of_json, m)?)?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("N_ACTIONS", N_ACTIONS)?;
     m.add(

@@ -4,10 +4,18 @@
 //! does an explicit belief input beat implicit recurrent memory (DRQN) on the merge task?
 //!
 //! Each run is a `train` run directory (`DIR/runs/ALGO-OBS-seedS/`) with its evaluation
-//! (`eval.json` there, per-episode summary); finished runs are skipped and interrupted ones
-//! resume from their checkpoint, so the command can be rerun until the grid is complete.
+//! (`ablation-eval.json` there); finished runs are skipped and interrupted ones resume from their
+//! checkpoint, so the command can be rerun until the grid is complete.
+//!
+//! The grid is three steps that other drivers reuse: [`prepare`] claims `DIR` and lists the runs,
+//! [`run_one`] trains and evaluates one (cell, seed) in any directory, [`report`] recomputes the
+//! tables from the runs' files. `coopmerge ablation` runs them on threads here; the Python
+//! package's Ray sweep (`python -m coopmerge.sweep`) runs `run_one` in Ray workers and copies
+//! their run directories back into the same layout, so both write the same `ablation.csv`.
+//! `ablation.csv` holds only results, which are the same bits wherever a run was made; the wall
+//! times are in `ablation-timings.csv`.
 
-use super::error::{ensure, Context, Result};
+use super::error::{ensure, Context, ExperimentError, Result};
 use super::observer::Observer;
 use super::overrides::{tree_of, Sources};
 use super::policy::{policy_from_file, ObsMode};
@@ -109,9 +117,13 @@ impl AblationConfig {
             sets,
             ..Sources::default()
         };
-        let cfg: AblationConfig = sources
-            .resolve(tree_of(&AblationConfig::default()), "ablation config")
-            .with_context(|| format!("{}", file.display()))?;
+        Self::resolve_sources(&sources).with_context(|| format!("{}", file.display()))
+    }
+
+    /// The grid of `sources` (file, values, `--set`s, in that order) over the defaults, checked.
+    pub fn resolve_sources(sources: &Sources) -> Result<Self> {
+        let cfg: AblationConfig =
+            sources.resolve(tree_of(&AblationConfig::default()), "ablation config")?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -134,6 +146,24 @@ impl AblationConfig {
         run.finish()
             .with_context(|| format!("the runs of {}", cell.name()))?;
         Ok(run)
+    }
+
+    /// A grid stored by [`prepare`] (`DIR/config.toml`, the resolved config), as the workers of
+    /// a sweep receive it: parsed with unknown keys refused, then checked.
+    pub fn from_resolved_toml(text: &str) -> Result<Self> {
+        let cfg: AblationConfig = toml::from_str(text)
+            .map_err(|e| ExperimentError::Invalid(format!("ablation config: {e}")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Every (cell, seed) of the grid, cell by cell: the order of the runs and of the report.
+    pub fn jobs(&self) -> Vec<(Cell, u64)> {
+        let g = &self.ablation;
+        g.cells
+            .iter()
+            .flat_map(|&c| g.seeds.iter().map(move |&s| (c, s)))
+            .collect()
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -172,14 +202,35 @@ pub struct RunEval {
     pub eval_s: f64,
 }
 
-const EVAL_FILE: &str = "ablation-eval.json";
+/// The file in a run directory that marks the run finished: its evaluation, written last.
+pub const EVAL_FILE: &str = "ablation-eval.json";
 
-/// The run directory of `cell` with training seed `seed`.
-fn run_dir(out: &Path, cell: Cell, seed: u64) -> PathBuf {
-    out.join("runs").join(format!("{}-seed{seed}", cell.name()))
+/// The run directory's name of `cell` with training seed `seed` (under `DIR/runs/`).
+pub fn run_name(cell: Cell, seed: u64) -> String {
+    format!("{}-seed{seed}", cell.name())
 }
 
-/// Train and evaluate one run of the grid unless it finished earlier.
+/// The run directory of `cell` with training seed `seed`.
+pub fn run_dir(out: &Path, cell: Cell, seed: u64) -> PathBuf {
+    out.join("runs").join(run_name(cell, seed))
+}
+
+/// The evaluation of the finished run `(cell, seed)` in `out`, or None when it has not
+/// finished; an evaluation of other episodes is refused (the directory holds another grid).
+pub fn finished(
+    cfg: &AblationConfig,
+    out: &Path,
+    cell: Cell,
+    seed: u64,
+) -> Result<Option<RunEval>> {
+    let same = |old: &RunEval| {
+        old.eval_seed == cfg.ablation.eval_seed && old.episodes == cfg.ablation.eval_episodes
+    };
+    stored(&run_dir(out, cell, seed).join(EVAL_FILE), same)
+}
+
+/// Train and evaluate one run of the grid in `out/runs/NAME/` unless it finished earlier, and
+/// return its evaluation.
 pub fn run_one(
     cfg: &AblationConfig,
     out: &Path,
@@ -187,16 +238,13 @@ pub fn run_one(
     seed: u64,
     label: &str,
     obs: &dyn Observer,
-) -> Result<()> {
+) -> Result<RunEval> {
     let run = cfg.run_config(cell, seed)?;
     let dir = run_dir(out, cell, seed);
     let path = dir.join(EVAL_FILE);
-    let same = |old: &RunEval| {
-        old.eval_seed == cfg.ablation.eval_seed && old.episodes == cfg.ablation.eval_episodes
-    };
-    if stored(&path, same)?.is_some() {
+    if let Some(old) = finished(cfg, out, cell, seed)? {
         obs.note(&format!("{label}: finished earlier, kept"));
-        return Ok(());
+        return Ok(old);
     }
     train_or_resume(&run, &dir, label, obs)?;
     let policy = policy_from_file(&dir.join(POLICY_FILE))?;
@@ -228,7 +276,7 @@ pub fn run_one(
         "{label}: collisions {:.1} %, steps {:.2}, time-outs {:.1} %",
         e.collision_pct, e.avg_steps, e.timeout_pct
     ));
-    Ok(())
+    Ok(e)
 }
 
 /// What `ablation` returns: the report's Markdown (also `ablation.md`) and every run's
@@ -240,15 +288,14 @@ pub struct AblationSummary {
     pub runs: Vec<RunEval>,
 }
 
-/// Run the grid `cfg` in `out` (created; rerun with the same config to resume; a directory
-/// holding another config is refused): every (cell, seed) trained and evaluated,
-/// `ablation.parallel` at a time, then the report recomputed from the runs' files.
-pub fn ablation(
+/// Claim `out` for the grid `cfg` (created with `config.toml`, the resolved config, and
+/// `command.txt`; a directory holding another config is refused) and return its runs in order,
+/// each with its evaluation where it finished earlier.
+pub fn prepare(
     cfg: &AblationConfig,
     out: &Path,
     command: &str,
-    obs: &dyn Observer,
-) -> Result<AblationSummary> {
+) -> Result<Vec<(Cell, u64, Option<RunEval>)>> {
     claim_dir(
         out,
         "config.toml",
@@ -262,13 +309,23 @@ pub fn ablation(
         },
     )?;
     write_atomic(&out.join("command.txt"), command.as_bytes())?;
+    cfg.jobs()
+        .into_iter()
+        .map(|(cell, seed)| Ok((cell, seed, finished(cfg, out, cell, seed)?)))
+        .collect()
+}
 
+/// Run the grid `cfg` in `out` (created; rerun with the same config to resume; a directory
+/// holding another config is refused): every (cell, seed) trained and evaluated,
+/// `ablation.parallel` at a time, then the report recomputed from the runs' files.
+pub fn ablation(
+    cfg: &AblationConfig,
+    out: &Path,
+    command: &str,
+    obs: &dyn Observer,
+) -> Result<AblationSummary> {
+    let jobs = prepare(cfg, out, command)?;
     let g = &cfg.ablation;
-    let jobs: Vec<(Cell, u64)> = g
-        .cells
-        .iter()
-        .flat_map(|&c| g.seeds.iter().map(move |&s| (c, s)))
-        .collect();
     obs.note(&format!(
         "ablation: {} cells x {} seeds, {} env steps each, {} at a time",
         g.cells.len(),
@@ -283,7 +340,7 @@ pub fn ablation(
         for _ in 0..g.parallel.min(jobs.len()) {
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(cell, seed)) = jobs.get(i) else {
+                let Some(&(cell, seed, _)) = jobs.get(i) else {
                     break;
                 };
                 let label = format!("[{}/{}] {} seed {seed}", i + 1, jobs.len(), cell.name());
@@ -303,9 +360,24 @@ pub fn ablation(
         failures.len(),
         failures.join("\n")
     );
+    let summary = report(cfg, out, command)?;
+    obs.note(&format!(
+        "ablation done in {:.1} s; {}",
+        start.elapsed().as_secs_f64(),
+        out.join("ablation.md").display()
+    ));
+    Ok(summary)
+}
 
-    // The report, recomputed from the runs' files.
-    let mut csv = String::from("cell,algo,obs,seed,collision_pct,avg_steps,timeout_pct,success_pct,avg_return,train_s,eval_s\n");
+/// The report of the finished grid in `out`, recomputed from the runs' files: `ablation.csv`
+/// (one row per run: results only, the same bits wherever the runs were made),
+/// `ablation-timings.csv` (the runs' wall times) and `ablation.md` (mean and interval per cell).
+pub fn report(cfg: &AblationConfig, out: &Path, command: &str) -> Result<AblationSummary> {
+    let g = &cfg.ablation;
+    let mut csv = String::from(
+        "cell,algo,obs,seed,collision_pct,avg_steps,timeout_pct,success_pct,avg_return\n",
+    );
+    let mut timings = String::from("cell,seed,train_s,eval_s\n");
     let mut runs = Vec::new();
     let mut md = String::from(
         "| cell | collisions % | steps | time-outs % | return |\n|---|---|---|---|---|\n",
@@ -318,7 +390,7 @@ pub fn ablation(
             .collect::<Result<_>>()?;
         for e in &evals {
             csv += &format!(
-                "{},{},{},{},{},{},{},{},{},{:.1},{:.1}\n",
+                "{},{},{},{},{},{},{},{},{}\n",
                 e.cell,
                 cell.algo.name(),
                 cell.obs.name(),
@@ -328,9 +400,8 @@ pub fn ablation(
                 e.timeout_pct,
                 e.success_pct,
                 e.avg_return,
-                e.train_s,
-                e.eval_s
             );
+            timings += &format!("{},{},{:.1},{:.1}\n", e.cell, e.seed, e.train_s, e.eval_s);
         }
         // Mean and 95 % Student-t interval over the seeds, clipped to the metric's range.
         let cellf = |f: fn(&RunEval) -> f64, range: (f64, f64), digits: usize| {
@@ -367,12 +438,8 @@ pub fn ablation(
         g.eval_seed
     );
     write_atomic(&out.join("ablation.csv"), csv.as_bytes())?;
+    write_atomic(&out.join("ablation-timings.csv"), timings.as_bytes())?;
     write_atomic(&out.join("ablation.md"), md.as_bytes())?;
-    obs.note(&format!(
-        "ablation done in {:.1} s; {}",
-        start.elapsed().as_secs_f64(),
-        out.join("ablation.md").display()
-    ));
     Ok(AblationSummary {
         out: out.to_path_buf(),
         markdown: md,
