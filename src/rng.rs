@@ -2,10 +2,14 @@
 //! stream derived from (seed, index, domain) by one documented rule, so results never depend on
 //! the batch size, the thread count or the order in which environments are stepped.
 //!
-//! Rule: `Xoshiro256PlusPlus::seed_from_u64(splitmix64(splitmix64(seed ^ domain) ^ index))`,
+//! Rule: `Xoshiro256PlusPlus::seed_from_u64(splitmix64(splitmix64(splitmix64(seed) ^ domain) ^ index))`,
 //! where `splitmix64` is Vigna's finaliser and `domain` separates the uses of one seed (the
-//! scenario stream, the random-action stream of baseline policies). There is no global RNG and
-//! no clock seeding anywhere in coopmerge.
+//! scenario stream, the random-action stream of baseline policies). Each input enters after
+//! the previous ones were mixed, so no simple relation between two (seed, domain, index)
+//! triples gives them one stream. (Until 2026-12-20 the rule was
+//! `splitmix64(splitmix64(seed ^ domain) ^ index)`, under which stream (a, Scenario, i) was
+//! stream (a ^ Scenario ^ Policy, Policy, i): the seed and the domain met in one xor.) There is
+//! no global RNG and no clock seeding anywhere in coopmerge.
 
 use rand::{Rng as _, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -35,7 +39,7 @@ pub fn splitmix64(mut z: u64) -> u64 {
 /// The 64-bit seed of stream `index` of `domain` under `seed`.
 #[inline]
 pub fn stream_seed(seed: u64, index: u64, domain: Domain) -> u64 {
-    splitmix64(splitmix64(seed ^ domain as u64) ^ index)
+    splitmix64(splitmix64(splitmix64(seed) ^ domain as u64) ^ index)
 }
 
 /// The stream `index` of `domain` under `seed`.
@@ -51,7 +55,12 @@ pub fn stream(seed: u64, index: u64, domain: Domain) -> Rng {
 /// memory around it, cost about 44 instructions a draw.
 #[inline(always)]
 pub(crate) fn index_in(rng: &mut Rng, low: usize, high: usize) -> usize {
-    debug_assert!(low < high && high <= u32::MAX as usize, "{low}..{high}");
+    // Checked in release builds too: an empty or too wide range would draw out of range
+    // silently. The callers' ranges are valid, so the branch is always predicted.
+    assert!(
+        low < high && high <= u32::MAX as usize,
+        "index_in: empty or too wide range {low}..{high}"
+    );
     let range = (high - low) as u32;
     let wide = u64::from(rng.next_u32()) * u64::from(range);
     let (mut result, lo) = ((wide >> 32) as u32, wide as u32);
@@ -101,6 +110,33 @@ mod tests {
                 assert_eq!(ours, rands, "{low}..{high}: the streams moved apart");
             }
         }
+    }
+
+    #[test]
+    #[should_panic(expected = "index_in: empty or too wide range 5..5")]
+    fn index_in_refuses_an_empty_range_in_every_build() {
+        // An `assert!`, not a `debug_assert!`: in a release build an empty range returned
+        // `low` silently, and a range wider than 2^32 was truncated to its low 32 bits.
+        index_in(&mut stream(0, 0, Domain::Scenario), 5, 5);
+    }
+
+    #[test]
+    fn a_seed_related_to_another_by_the_domains_xor_gives_another_stream() {
+        // Under the old rule, splitmix64(splitmix64(seed ^ domain) ^ index), these were one
+        // stream: the seed and the domain met in one xor.
+        let related = 42 ^ Domain::Scenario as u64 ^ Domain::Policy as u64;
+        for index in [0, 1, 7] {
+            assert_ne!(
+                stream_seed(42, index, Domain::Scenario),
+                stream_seed(related, index, Domain::Policy)
+            );
+        }
+        let old =
+            |seed: u64, index: u64, d: Domain| splitmix64(splitmix64(seed ^ d as u64) ^ index);
+        assert_eq!(
+            old(42, 3, Domain::Scenario),
+            old(related, 3, Domain::Policy)
+        );
     }
 
     #[test]

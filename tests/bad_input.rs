@@ -161,6 +161,48 @@ fn env_rejects_misuse() {
 }
 
 #[test]
+fn a_step_batch_with_a_resized_column_is_refused_by_name() {
+    // StepBatch's columns are public: a caller that resized one gets an error naming it, on
+    // both engines, from step, reset and the masked reset, never an index out of bounds.
+    for engine in [Engine::Batch, Engine::Scalar] {
+        let mut env = VecEnv::new(
+            ScenarioConfig::default(),
+            5,
+            engine,
+            Autoreset::SameStep,
+            Par::Seq,
+        )
+        .unwrap();
+        let mut good = StepBatch::new(5);
+        env.reset(0, &mut good).unwrap();
+        type Cut = fn(&mut StepBatch);
+        let cuts: [(&str, Cut); 4] = [
+            ("obs", |b| b.obs.truncate(3)),
+            ("episode_length", |b| {
+                b.episode_length.pop().map(drop).unwrap()
+            }),
+            ("final_obs", |b| b.final_obs.push(0.0)),
+            ("has_final_obs", |b| b.has_final_obs.clear()),
+        ];
+        for (column, cut) in cuts {
+            let mut out = good.clone();
+            cut(&mut out);
+            for e in [
+                env.step(&[4; 5], &mut out).unwrap_err(),
+                env.reset(1, &mut out).unwrap_err(),
+                env.reset_envs(&[true; 5], &mut out).unwrap_err(),
+            ] {
+                assert!(
+                    matches!(e, EnvError::BatchColumn { column: c, n_envs: 5, .. } if c == column),
+                    "{engine:?} {column}: {e}"
+                );
+                assert!(e.to_string().contains(column), "{e}");
+            }
+        }
+    }
+}
+
+#[test]
 fn belief_table_in_config() {
     let c = ScenarioConfig::from_toml_str(
         "[belief]\nencoding = \"reference\"\nfilter = \"grid\"\ngrid_points = 21\n",

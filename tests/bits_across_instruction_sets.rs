@@ -52,17 +52,18 @@ fn rollout_digest(traffic: Traffic, belief: bool) -> String {
 
 #[test]
 fn rollout_bits_are_the_pinned_ones_on_every_instruction_set() {
-    // Recorded on the x86-64-v3 build (2026-12-20); the SSE2 build must give the same.
+    // Recorded on the x86-64-v3 build (2026-12-20, after the stream rule of rng.rs changed);
+    // the SSE2 build must give the same.
     let cases = [
         (
             Traffic::Dense,
             false,
-            "3e202dab5f5d6e5e23142fdb67df7e22bc97dc29b6728779074281f894350078",
+            "8f7ec9f49e9cead97994c832f32ee57382cb7540fed5d721c1219b86d1d5f9b6",
         ),
         (
             Traffic::Mixed,
             true,
-            "260f94d4c8df6f0e34b90da0a9cb7a4b207a296a5a61868d30e7927684e519c0",
+            "ffaa0b542d578a922d5086c444ef70cce5ed2eff3fd7721eea7b0544e7f6e6bc",
         ),
     ];
     for (traffic, belief, pinned) in cases {

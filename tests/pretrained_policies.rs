@@ -4,7 +4,7 @@
 //! collisions, 46.95 steps, 0.78 % time-outs), which a faithful simulator must give
 //! (assets/reference/README.md).
 
-use coopmerge::experiment::eval::{evaluate_baseline, summarise, Policy};
+use coopmerge::experiment::eval::{evaluate_baseline, summarise, MergeNet, Policy};
 use coopmerge::model::config::{NegativeGap, ScenarioConfig};
 use coopmerge::par::Par;
 use coopmerge_algos::mlp::{Mlp, ModelError};
@@ -114,7 +114,7 @@ fn pretrained_rl_policy_lands_near_the_papers_rl_row() {
     let cfg = ScenarioConfig::default();
     let s = summarise(&evaluate_baseline(
         &cfg,
-        Policy::Network(net.clone()),
+        Policy::Network(MergeNet::new(net.clone()).unwrap()),
         400,
         0,
         Par::threads(2),
@@ -137,7 +137,7 @@ fn pretrained_rl_policy_lands_near_the_papers_rl_row() {
     };
     let b = summarise(&evaluate_baseline(
         &brake,
-        Policy::Network(net),
+        Policy::Network(MergeNet::new(net).unwrap()),
         400,
         0,
         Par::threads(2),

@@ -71,7 +71,7 @@ fn check_chunk_against_scalar(
         chunk.write_lane(l, sc);
     }
     for (step, acts) in actions.iter().enumerate() {
-        let outcomes = chunk.step(acts, cfg, MAX_CARS);
+        let outcomes = chunk.step(acts, cfg, MAX_CARS).unwrap();
         let mut obs = [0.0f32; OBS_DIM * LANES];
         let roles = chunk.observe_with_roles(cfg.observe_cooperation, MAX_CARS, &mut obs);
         for l in 0..LANES {
@@ -386,7 +386,7 @@ proptest! {
                 same(&i_tf, &i, "IDM with the egos on the ramp")?;
                 compared += 1;
             }
-            chunk.step(acts, &cfg, MAX_CARS);
+            chunk.step(acts, &cfg, MAX_CARS).unwrap();
         }
         // Spread cars start tie-free; the first comparison always runs.
         prop_assert!(compared > 0);

@@ -824,7 +824,6 @@ impl Workspace {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::qnet::huber;
     use rand::SeedableRng;
 
     fn small() -> (RecurrentQNet, Xoshiro256PlusPlus) {
@@ -845,21 +844,6 @@ mod tests {
             *v += rng.random_range(-0.5..0.5);
         }
         (net, rng)
-    }
-
-    fn loss(
-        net: &RecurrentQNet,
-        x: &[f32],
-        t: usize,
-        b: usize,
-        target: &[f32],
-        resets: &[bool],
-    ) -> f32 {
-        let mut ws = Workspace::default();
-        let h = net.shape.hidden;
-        let s0 = vec![0.1; b * h];
-        unroll(net, x, t, b, &s0, resets, &mut ws);
-        ws.q().iter().zip(target).map(|(q, y)| huber(q - y).0).sum()
     }
 
     /// `forward`, or `forward_with_resets` when `resets` is not empty.
@@ -943,13 +927,99 @@ mod tests {
         );
     }
 
+    /// The network's squared-error loss against `target` in f64, written out from the model's
+    /// definition (PyTorch's LSTM cell, gates i, f, g, o; the state zeroed where `resets` says
+    /// an episode starts; the head as the f64 evaluation network of its exported file), with
+    /// exact logistic and tanh: the reference the f32 BPTT is checked against.
+    fn loss_f64(
+        net: &RecurrentQNet,
+        x: &[f32],
+        t: usize,
+        b: usize,
+        s0: f32,
+        target: &[f64],
+        resets: &[bool],
+    ) -> f64 {
+        let (ni, h) = (net.shape.inputs, net.shape.hidden);
+        let g4 = 4 * h;
+        let (wx, wh, bias) = net.split();
+        let head = crate::mlp::Mlp::from_safetensors(&net.head.to_safetensors()).unwrap();
+        let no = net.shape.outputs;
+        let sigmoid = |z: f64| 1.0 / (1.0 + (-z).exp());
+        let mut hs = vec![s0 as f64; b * h];
+        let mut cs = vec![s0 as f64; b * h];
+        let mut loss = 0.0;
+        for step in 0..t {
+            for r in 0..b {
+                if !resets.is_empty() && resets[step * b + r] {
+                    hs[r * h..(r + 1) * h].fill(0.0);
+                    cs[r * h..(r + 1) * h].fill(0.0);
+                }
+                let xr = &x[(step * b + r) * ni..(step * b + r + 1) * ni];
+                let z: Vec<f64> = (0..g4)
+                    .map(|j| {
+                        bias[j] as f64
+                            + (0..ni)
+                                .map(|k| xr[k] as f64 * wx[k * g4 + j] as f64)
+                                .sum::<f64>()
+                            + (0..h)
+                                .map(|u| hs[r * h + u] * wh[u * g4 + j] as f64)
+                                .sum::<f64>()
+                    })
+                    .collect();
+                for u in 0..h {
+                    let (ig, fg) = (sigmoid(z[u]), sigmoid(z[h + u]));
+                    let (gg, og) = (z[2 * h + u].tanh(), sigmoid(z[3 * h + u]));
+                    cs[r * h + u] = fg * cs[r * h + u] + ig * gg;
+                    hs[r * h + u] = og * cs[r * h + u].tanh();
+                }
+                let q = head.forward(&hs[r * h..(r + 1) * h]).unwrap();
+                let y = &target[(step * b + r) * no..(step * b + r + 1) * no];
+                loss += q
+                    .iter()
+                    .zip(y)
+                    .map(|(q, y)| 0.5 * (q - y).powi(2))
+                    .sum::<f64>();
+            }
+        }
+        loss
+    }
+
+    /// Parameter `k` of the network: the LSTM's, then the head's.
+    fn param_mut(p: &mut RecurrentQNet, k: usize) -> &mut f32 {
+        let n_lstm = p.lstm.len();
+        if k < n_lstm {
+            &mut p.lstm[k]
+        } else {
+            &mut p.head.params[k - n_lstm]
+        }
+    }
+
+    /// The f32 BPTT gradient against central differences of the f64 reference, every parameter
+    /// within 1e-3 of the larger of the two magnitudes (plus 1e-6 for exact zeros): a wrong
+    /// gradient fails whatever its size. (It was checked in f32 within 2e-2 * (1 + |fd|), which
+    /// any error below 0.02 passed.)
     fn bptt_matches_finite_differences(hidden: usize, resets: &[bool]) {
-        let (net, mut rng) = small_with(hidden);
+        // A linear head (no ReLU layer), so that the loss is smooth in every parameter and
+        // every one is checked: with a ReLU head, parameters that move every step's hidden
+        // state switch some ReLU within the step, and no difference quotient is the
+        // derivative there. The ReLU head's own backward is checked in qnet.rs.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let shape = RecurrentShape {
+            inputs: 3,
+            hidden,
+            dense: vec![],
+            outputs: 2,
+        };
+        let mut net = RecurrentQNet::new(&shape, &mut rng);
+        for v in net.lstm.iter_mut().rev().take(20) {
+            *v += rng.random_range(-0.5..0.5);
+        }
         let (t, b) = (6, 3);
         let x: Vec<f32> = (0..t * b * 3)
             .map(|_| rng.random_range(-1.0..1.0))
             .collect();
-        let target: Vec<f32> = (0..t * b * 2)
+        let target: Vec<f64> = (0..t * b * 2)
             .map(|_| rng.random_range(-1.0..1.0))
             .collect();
         let mut ws = Workspace::default();
@@ -959,48 +1029,41 @@ mod tests {
             .q()
             .iter()
             .zip(&target)
-            .map(|(q, y)| huber(q - y).1)
+            .map(|(&q, &y)| (q as f64 - y) as f32)
             .collect();
         let mut grad = vec![0.0; net.n_params()];
         net.backward(&d_q, t, &mut ws, &mut grad, 1);
-        let h = 1e-3f32;
-        let n_lstm = net.lstm.len();
-        let base = loss(&net, &x, t, b, &target, resets);
-        let (mut checked, mut kinks) = (0, 0);
+        let (mut checked, mut small) = (0, 0);
         for k in 0..net.n_params() {
             let mut p = net.clone();
-            let bump = |p: &mut RecurrentQNet, d: f32| {
-                if k < n_lstm {
-                    p.lstm[k] += d
-                } else {
-                    p.head.params[k - n_lstm] += d
-                }
-            };
-            bump(&mut p, h);
-            let up = loss(&p, &x, t, b, &target, resets);
-            bump(&mut p, -2.0 * h);
-            let down = loss(&p, &x, t, b, &target, resets);
-            let fd = (up - down) / (2.0 * h);
-            // A ReLU of the head or the Huber loss switching within ±h of the point makes the
-            // loss kinked there: the one-sided slopes disagree and no difference quotient is
-            // the derivative. Such parameters are counted, not checked.
-            let (right, left) = ((up - base) / h, (base - down) / h);
-            if (right - left).abs() > 0.1 * (1.0 + fd.abs()) {
-                kinks += 1;
-                continue;
-            }
+            let w = *param_mut(&mut p, k);
+            *param_mut(&mut p, k) = w + 1e-3;
+            let up_h = *param_mut(&mut p, k) as f64 - w as f64;
+            let up = loss_f64(&p, &x, t, b, 0.1, &target, resets);
+            *param_mut(&mut p, k) = w - 1e-3;
+            let down_h = w as f64 - *param_mut(&mut p, k) as f64;
+            let down = loss_f64(&p, &x, t, b, 0.1, &target, resets);
+            let fd = (up - down) / (up_h + down_h);
+            let g = grad[k] as f64;
+            let agrees = |g: f64| (fd - g).abs() <= 1e-3 * fd.abs().max(g.abs()) + 1e-6;
             assert!(
-                (fd - grad[k]).abs() <= 2e-2 * (1.0 + fd.abs()),
-                "hidden {hidden}, param {k}: finite difference {fd} vs backprop {}",
-                grad[k]
+                agrees(g),
+                "hidden {hidden}, param {k}: finite difference {fd} vs backprop {g}"
             );
+            if g.abs() > 1e-4 {
+                // the check has teeth for small gradients too: 5 % off fails it
+                assert!(
+                    !agrees(g * 1.05),
+                    "hidden {hidden}, param {k}: a 5 % error passed"
+                );
+                small += usize::from(g.abs() < 2e-2);
+            }
             checked += 1;
         }
-        assert_eq!(checked + kinks, net.n_params());
+        assert_eq!(checked, net.n_params());
         assert!(
-            kinks * 50 <= net.n_params(),
-            "hidden {hidden}: {kinks} of {} parameters at a kink",
-            net.n_params()
+            small > 10,
+            "hidden {hidden}: only {small} small gradients checked"
         );
     }
 

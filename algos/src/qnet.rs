@@ -355,49 +355,83 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    fn loss(net: &QNet, x: &[f32], b: usize, ws: &mut Workspace, target: &[f32]) -> f32 {
-        net.forward(x, b, ws);
-        ws.output(b)
-            .iter()
-            .zip(target)
-            .map(|(q, t)| huber(q - t).0)
+    /// Squared-error loss of the f64 evaluation network (the exported file) against `target`.
+    fn loss_f64(net: &QNet, x: &[f32], b: usize, target: &[f64]) -> f64 {
+        let m = crate::mlp::Mlp::from_safetensors(&net.to_safetensors()).unwrap();
+        let (ni, no) = (net.sizes[0], *net.sizes.last().unwrap());
+        (0..b)
+            .map(|r| {
+                let row: Vec<f64> = x[r * ni..(r + 1) * ni].iter().map(|&v| v as f64).collect();
+                let q = m.forward(&row).unwrap();
+                (0..no)
+                    .map(|k| 0.5 * (q[k] - target[r * no + k]).powi(2))
+                    .sum::<f64>()
+            })
             .sum()
     }
 
+    /// The f32 backward pass against central differences of the f64 evaluation network, every
+    /// parameter within 1e-3 of the larger of the two magnitudes (plus 1e-6 for exact zeros),
+    /// so that a wrong gradient fails whatever its size. (It was checked in f32 within
+    /// 2e-2 * (1 + |fd|), which a wrong gradient below 0.02 passed.) A ReLU switching within
+    /// the step makes the loss kinked there; such parameters are counted, and must be rare.
     #[test]
-    fn gradients_match_finite_differences() {
+    fn gradients_match_finite_differences_of_the_f64_network() {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
         let net = QNet::new(&[5, 8, 6, 3], &mut rng);
         let b = 4;
         let x: Vec<f32> = (0..b * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let target: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let target: Vec<f64> = (0..b * 3).map(|_| rng.random_range(-2.0..2.0)).collect();
         let mut ws = Workspace::default();
         net.forward(&x, b, &mut ws);
         let d_out: Vec<f32> = ws
             .output(b)
             .iter()
             .zip(&target)
-            .map(|(q, t)| huber(q - t).1)
+            .map(|(&q, &t)| (q as f64 - t) as f32)
             .collect();
         let mut grad = vec![0.0; net.params.len()];
         net.backward(&d_out, b, &mut ws, &mut grad);
-        let h = 1e-3f32;
-        let mut checked = 0;
-        for k in (0..net.params.len()).step_by(3) {
+        let (mut checked, mut kinks, mut small_checked) = (0, 0, 0);
+        let base = loss_f64(&net, &x, b, &target);
+        for k in 0..net.params.len() {
             let mut p = net.clone();
-            p.params[k] += h;
-            let up = loss(&p, &x, b, &mut ws, &target);
-            p.params[k] -= 2.0 * h;
-            let down = loss(&p, &x, b, &mut ws, &target);
-            let fd = (up - down) / (2.0 * h);
+            let w = p.params[k];
+            p.params[k] = w + 1e-3;
+            let up_h = p.params[k] as f64 - w as f64;
+            let up = loss_f64(&p, &x, b, &target);
+            p.params[k] = w - 1e-3;
+            let down_h = w as f64 - p.params[k] as f64;
+            let down = loss_f64(&p, &x, b, &target);
+            let fd = (up - down) / (up_h + down_h);
+            let (right, left) = ((up - base) / up_h, (base - down) / down_h);
+            // The loss is quadratic between kinks: one-sided slopes differ by O(h) there, by
+            // O(1) across a ReLU switching inside the step.
+            if (right - left).abs() > 0.05 * (1.0 + fd.abs()) {
+                kinks += 1;
+                continue;
+            }
+            let g = grad[k] as f64;
+            let agrees = |g: f64| (fd - g).abs() <= 1e-3 * fd.abs().max(g.abs()) + 1e-6;
             assert!(
-                (fd - grad[k]).abs() <= 2e-2 * (1.0 + fd.abs()),
-                "param {k}: fd {fd} vs {}",
-                grad[k]
+                agrees(g),
+                "param {k} of {}: finite difference {fd}, gradient {g}",
+                net.params.len()
             );
+            // The check has teeth for small gradients too: 5 % off fails it (the old f32
+            // check, 2e-2 * (1 + |fd|), passed any error below 0.02).
+            if g.abs() > 1e-4 {
+                assert!(!agrees(g * 1.05), "param {k}: a 5 % error passed");
+                small_checked += usize::from(g.abs() < 2e-2);
+            }
             checked += 1;
         }
-        assert!(checked > 30);
+        assert!(
+            kinks * 50 <= net.params.len(),
+            "{kinks} parameters at a kink"
+        );
+        assert_eq!(checked + kinks, net.params.len());
+        assert!(small_checked > 0, "no gradient below 0.02 was checked");
     }
 
     #[test]

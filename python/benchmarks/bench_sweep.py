@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import tempfile
@@ -78,6 +79,21 @@ def search_round(runs: int, tmp: Path) -> dict:
     return {"wall_s": wall, "work_s": work, "overhead_per_run_s": (wall - work) / runs}
 
 
+def machine() -> str:
+    """The CPU as `coopmerge bench` names it: model name, family and model, cores available."""
+    info = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                k, _, v = line.partition(":")
+                info.setdefault(k.strip(), v.strip())
+    except OSError:
+        return platform.machine()
+    cores = len(os.sched_getaffinity(0))
+    return (f"{info.get('model name', platform.machine())} (family {info.get('cpu family', '?')}, "
+            f"model {info.get('model', '?')}), {cores} cores available")
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--runs", type=int, default=16)
@@ -108,7 +124,7 @@ def main() -> None:
     if a.json is not None:
         a.json.write_text(json.dumps({
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "machine": f"{platform.node()} {platform.processor() or platform.machine()}",
+            "machine": machine(),
             "ray": ray.__version__,
             "runs_per_round": a.runs,
             "train_steps_per_run": STEPS,

@@ -7,7 +7,7 @@
 
 use crate::belief::{likelihood_of, Evidence, GUESSED_DESIRED_SPEED};
 use crate::engine::simd::{self, EgoX4, F, LANES};
-use crate::model::action::KEEP;
+use crate::model::action::{is_valid, KEEP};
 use crate::model::cidm::Cars;
 use crate::model::collision::vehicles_collide;
 use crate::model::config::{ScenarioConfig, MAX_CARS};
@@ -15,6 +15,32 @@ use crate::model::geometry::{global_pose, Lane};
 use crate::model::geometry::{CIDM_MERGE_LANE_LENGTH, MAIN_LANE_LENGTH};
 use crate::model::observation::OBS_DIM;
 use crate::model::scenario::{Ego, Scenario, StepOutcome};
+
+/// Actions a chunk's public step refuses: more than its four lanes, or one outside 1..=7. (The
+/// kernels index their tables with `action & 7`, so an unchecked 0 or 8 would silently mean
+/// "keep" and 9 a hard brake.) `VecEnv::step` checks its actions itself and steps its chunks
+/// through the crate's unchecked path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ChunkActionError {
+    #[error("a chunk steps {LANES} scenarios, got {0} actions")]
+    TooMany(usize),
+    #[error("lane {lane}: action {action} is not in 1..=7")]
+    Invalid { lane: usize, action: u8 },
+}
+
+/// Whether `actions` may step a chunk (at most four, each in 1..=7).
+pub fn check_actions(actions: &[u8]) -> Result<(), ChunkActionError> {
+    if actions.len() > LANES {
+        return Err(ChunkActionError::TooMany(actions.len()));
+    }
+    match actions.iter().position(|&a| !is_valid(a)) {
+        Some(lane) => Err(ChunkActionError::Invalid {
+            lane,
+            action: actions[lane],
+        }),
+        None => Ok(()),
+    }
+}
 
 /// Four scenarios in SIMD layout, cars in *road order*: in each lane the present cars fill slots
 /// `0..n`, and the car in slot k + 1 (slot 0 after the last one) is the next car ahead along the
@@ -316,13 +342,14 @@ impl Chunk {
 
     /// One step of the four scenarios with `actions[l]` (1..=7) for lane l; lanes past
     /// `actions.len()` are padding and keep the "keep" action. Cars `0..n_max` are simulated.
+    /// More than four actions, or one outside 1..=7, are refused and nothing moves.
     pub fn step(
         &mut self,
         actions: &[u8],
         cfg: &ScenarioConfig,
         n_max: usize,
-    ) -> [StepOutcome; LANES] {
-        self.step_lanes(actions, cfg, n_max).each(cfg)
+    ) -> Result<[StepOutcome; LANES], ChunkActionError> {
+        Ok(self.step_lanes(actions, cfg, n_max)?.each(cfg))
     }
 
     /// `step`, its outcomes as lane bitmasks (the vectorized env writes them four at a time).
@@ -331,7 +358,7 @@ impl Chunk {
         actions: &[u8],
         cfg: &ScenarioConfig,
         n_max: usize,
-    ) -> LaneOutcomes {
+    ) -> Result<LaneOutcomes, ChunkActionError> {
         self.step_lanes_with(actions, cfg, n_max, &mut [F::ZERO; MAX_CARS])
     }
 
@@ -344,7 +371,21 @@ impl Chunk {
         cfg: &ScenarioConfig,
         n_max: usize,
         acc: &mut [F; MAX_CARS],
+    ) -> Result<LaneOutcomes, ChunkActionError> {
+        check_actions(actions)?;
+        Ok(self.step_lanes_unchecked(actions, cfg, n_max, acc))
+    }
+
+    /// `step_lanes_with` for actions the caller has checked (`VecEnv::step` checks every env's
+    /// action before any chunk moves).
+    pub(crate) fn step_lanes_unchecked(
+        &mut self,
+        actions: &[u8],
+        cfg: &ScenarioConfig,
+        n_max: usize,
+        acc: &mut [F; MAX_CARS],
     ) -> LaneOutcomes {
+        debug_assert!(check_actions(actions).is_ok(), "{actions:?}");
         let n_max = self.live_slots(n_max);
         self.accelerations_into(cfg, n_max, acc);
         let (outcomes, broken) = self.advance(actions, acc, cfg, n_max);
@@ -361,9 +402,10 @@ impl Chunk {
         acc: &[F; MAX_CARS],
         cfg: &ScenarioConfig,
         n_max: usize,
-    ) -> LaneOutcomes {
+    ) -> Result<LaneOutcomes, ChunkActionError> {
+        check_actions(actions)?;
         let n_max = self.live_slots(n_max);
-        self.advance(actions, acc, cfg, n_max).0
+        Ok(self.advance(actions, acc, cfg, n_max).0)
     }
 
     /// `step_with`, also returning the lanes whose slots left road order.
@@ -629,7 +671,7 @@ impl Chunk {
     /// twin of `belief::Evidence::from_transition`. The common prediction (every car c = 1,
     /// desired speed 5) and the no-yield accelerations run in SIMD; the rare cars whose
     /// acceleration depends on their level get their alternative scene scalar.
-    pub fn belief_evidence(
+    pub(crate) fn belief_evidence(
         &self,
         actions: &[u8],
         next: &Chunk,
@@ -645,7 +687,7 @@ impl Chunk {
         // c = 0 never yields (spec 5.3 notes): the plain IDM is every car's no-yield acceleration.
         let (a_yes, a_no) = model.accelerations_and_idm(cfg, n_max);
         let mut common = model;
-        common.step_with(actions, &a_yes, cfg, n_max);
+        common.advance(actions, &a_yes, cfg, n_max);
         let y = next.features_raw(false, n_max);
         let sq = simd::squared_distance(&y, &common.features_raw(false, n_max)).to_array();
         let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - model.ego_s) / model.ego_v).to_array();
@@ -707,6 +749,53 @@ mod tests {
         assert_eq!(format!("{:?}", Chunk::default()), format!("{written:?}"));
     }
 
+    #[test]
+    fn a_chunk_refuses_actions_outside_1_to_7_and_more_than_four() {
+        // Before the check, the tables' `& 7` made 0 and 8 "keep" and 9 a hard brake.
+        let cfg = ScenarioConfig::default();
+        let mut chunk = Chunk::default();
+        for l in 0..LANES {
+            chunk.write_lane(
+                l,
+                &Scenario::sample(
+                    &cfg,
+                    &mut crate::rng::stream(1, l as u64, crate::rng::Domain::Scenario),
+                ),
+            );
+        }
+        let before = format!("{chunk:?}");
+        for (actions, want) in [
+            (
+                &[4u8, 0, 4, 4][..],
+                ChunkActionError::Invalid { lane: 1, action: 0 },
+            ),
+            (&[8], ChunkActionError::Invalid { lane: 0, action: 8 }),
+            (&[4, 4, 9], ChunkActionError::Invalid { lane: 2, action: 9 }),
+            (&[4; 5], ChunkActionError::TooMany(5)),
+        ] {
+            assert_eq!(chunk.step(actions, &cfg, MAX_CARS).unwrap_err(), want);
+            assert_eq!(
+                chunk
+                    .step_with(actions, &[F::ZERO; MAX_CARS], &cfg, MAX_CARS)
+                    .unwrap_err(),
+                want
+            );
+            assert!(want.to_string().contains(&format!(
+                "{}",
+                match want {
+                    ChunkActionError::Invalid { action, .. } => action as usize,
+                    ChunkActionError::TooMany(n) => n,
+                }
+            )));
+        }
+        assert_eq!(
+            format!("{chunk:?}"),
+            before,
+            "a refused step moved the chunk"
+        );
+        assert!(chunk.step(&[1, 7], &cfg, MAX_CARS).is_ok());
+    }
+
     /// The scratch of `step_lanes_with` and `burn_in_step_with` may hold anything (the env
     /// passes one buffer from chunk to chunk): a scratch of NaNs gives the zeroed one's bits.
     #[test]
@@ -722,8 +811,12 @@ mod tests {
         for step in 0..40u8 {
             let actions = [1 + step % 7, 1 + (step + 3) % 7, 4, 7];
             let (mut zeroed, mut dirty) = (chunk, chunk);
-            let want = zeroed.step_lanes_with(&actions, &cfg, MAX_CARS, &mut [F::ZERO; MAX_CARS]);
-            let got = dirty.step_lanes_with(&actions, &cfg, MAX_CARS, &mut nan.clone());
+            let want = zeroed
+                .step_lanes_with(&actions, &cfg, MAX_CARS, &mut [F::ZERO; MAX_CARS])
+                .unwrap();
+            let got = dirty
+                .step_lanes_with(&actions, &cfg, MAX_CARS, &mut nan.clone())
+                .unwrap();
             assert_eq!(got, want);
             assert_eq!(format!("{dirty:?}"), format!("{zeroed:?}"), "step {step}");
             let (mut zeroed, mut dirty) = (chunk, chunk);

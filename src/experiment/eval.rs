@@ -3,35 +3,113 @@
 //! episodes, with Wilson intervals for rates and t intervals for means. Episode e starts from
 //! stream (seed, e), so the result is the same for any thread count.
 
+use super::error::{ExperimentError, Result};
 use crate::belief::Belief;
 use crate::model::action::{action_of_index, KEEP, N_ACTIONS};
 use crate::model::config::{ScenarioConfig, MAX_CARS};
 use crate::model::observation::{neighbours_sorted, OBS_DIM};
 use crate::model::scenario::Scenario;
 use crate::par::Par;
+use crate::plan::Assumption;
 use crate::plan::MergeModel;
 use crate::rng::{stream, Domain};
-use coopmerge_algos::mcts::Dpw;
+use coopmerge_algos::lstm::RecurrentQNet;
+use coopmerge_algos::mcts::{Dpw, DpwConfig};
+use coopmerge_algos::mlp::Mlp;
 use coopmerge_algos::stats::{mean_interval, wilson_interval, Z95};
 use rand::RngExt;
 use rayon::prelude::*;
 use serde::Serialize;
+use std::sync::Arc;
 
-/// A policy to evaluate: a built-in baseline or a greedy Q-network.
+/// A policy to evaluate: a built-in baseline, a greedy Q-network or a planner. The networks and
+/// the planner's settings are checked when they are wrapped (`MergeNet::new`,
+/// `PlannerPolicy::new`, or `policy::policy_from_safetensors`), so an evaluation never meets a
+/// network of another shape or a planner it cannot build.
 #[derive(Debug, Clone)]
 pub enum Policy {
     Baseline(BaselinePolicy),
     /// greedy in the Q-values of a feed-forward network over the (normalised, belief-encoded)
     /// observation; action = index of the first maximum + 1
-    Network(std::sync::Arc<coopmerge_algos::mlp::Mlp>),
+    Network(MergeNet<Mlp>),
     /// greedy in the Q-values of a recurrent network whose LSTM state starts at zero each
     /// episode and advances with every decision (DRQN)
-    Recurrent(std::sync::Arc<coopmerge_algos::lstm::RecurrentQNet>),
+    Recurrent(MergeNet<RecurrentQNet>),
     /// MCTS-DPW on the merge model under a driver assumption (spec 10)
-    Planner {
-        assumption: crate::plan::Assumption,
-        dpw: coopmerge_algos::mcts::DpwConfig,
-    },
+    Planner(PlannerPolicy),
+}
+
+/// A Q-network checked to map merge-v0's 15 observations to its 7 actions.
+#[derive(Debug, Clone)]
+pub struct MergeNet<N>(Arc<N>);
+
+/// The widths of a Q-network's input and output.
+pub trait QNetShape {
+    fn inputs_outputs(&self) -> (usize, usize);
+}
+
+impl QNetShape for Mlp {
+    fn inputs_outputs(&self) -> (usize, usize) {
+        (self.inputs(), self.outputs())
+    }
+}
+
+impl QNetShape for RecurrentQNet {
+    fn inputs_outputs(&self) -> (usize, usize) {
+        (self.shape.inputs, self.shape.outputs)
+    }
+}
+
+impl<N: QNetShape> MergeNet<N> {
+    /// `net` if it maps 15 inputs to 7 outputs; an error naming its shape otherwise.
+    pub fn new(net: impl Into<Arc<N>>) -> Result<Self> {
+        let net = net.into();
+        let (inputs, outputs) = net.inputs_outputs();
+        check_shape(inputs, outputs)?;
+        Ok(MergeNet(net))
+    }
+}
+
+impl<N> std::ops::Deref for MergeNet<N> {
+    type Target = N;
+    fn deref(&self) -> &N {
+        &self.0
+    }
+}
+
+fn check_shape(inputs: usize, outputs: usize) -> Result<()> {
+    if inputs == OBS_DIM && outputs == N_ACTIONS {
+        Ok(())
+    } else {
+        Err(ExperimentError::Invalid(format!(
+            "the network maps {inputs} inputs to {outputs} outputs; merge-v0 needs {OBS_DIM} -> {N_ACTIONS}"
+        )))
+    }
+}
+
+/// A planner: MCTS-DPW settings that `DpwConfig::validate` accepts, and the driver assumption
+/// its model of the scene makes.
+#[derive(Debug, Clone)]
+pub struct PlannerPolicy {
+    assumption: Assumption,
+    dpw: DpwConfig,
+}
+
+impl PlannerPolicy {
+    /// The planner, or an error naming the first setting `DpwConfig::validate` refuses.
+    pub fn new(assumption: Assumption, dpw: DpwConfig) -> Result<Self> {
+        dpw.validate()
+            .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        Ok(PlannerPolicy { assumption, dpw })
+    }
+
+    pub fn assumption(&self) -> &Assumption {
+        &self.assumption
+    }
+
+    pub fn dpw(&self) -> &DpwConfig {
+        &self.dpw
+    }
 }
 
 impl From<BaselinePolicy> for Policy {
@@ -161,10 +239,9 @@ fn run_episode_observed(
     let mut ret = 0.0;
     let mut belief = cfg.belief.as_ref().map(Belief::new);
     let mut planner = match policy {
-        Policy::Planner { dpw, .. } => Some(
-            Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone()).expect(
-                "planner settings are checked (DpwConfig::validate) where a Policy::Planner is made",
-            ),
+        Policy::Planner(p) => Some(
+            Dpw::new(MergeModel { cfg: cfg.clone() }, p.dpw.clone())
+                .expect("PlannerPolicy::new checked the settings with DpwConfig::validate"),
         ),
         _ => None,
     };
@@ -190,7 +267,7 @@ fn run_episode_observed(
                 let x: Vec<f64> = obs.iter().map(|&o| o as f64).collect();
                 action_of_index(
                     net.greedy(&x)
-                        .expect("the network's input size was checked against 15"),
+                        .expect("MergeNet::new checked the network's 15 inputs"),
                 )
             }
             Policy::Recurrent(net) => {
@@ -200,9 +277,9 @@ fn run_episode_observed(
                 coopmerge_algos::drqn::Drqn::greedy_step(net, &obs, 1, h, c, ws, &mut a);
                 action_of_index(a[0] as usize)
             }
-            Policy::Planner { assumption, .. } => {
+            Policy::Planner(pp) => {
                 let p = planner.as_mut().expect("built above");
-                action_of_index(p.plan(&assumption.model_of(&sc), rng).0)
+                action_of_index(p.plan(&pp.assumption.model_of(&sc), rng).0)
             }
         };
         let prev = sc;
@@ -348,5 +425,56 @@ pub fn evaluate_baseline(
     match par.pool() {
         Some(pool) => pool.install(|| (0..episodes).into_par_iter().map(one).collect()),
         None => (0..episodes).map(one).collect(),
+    }
+}
+
+#[cfg(test)]
+mod policy_checks {
+    use super::*;
+    use coopmerge_algos::qnet::QNet;
+    use rand::SeedableRng;
+
+    fn mlp(sizes: &[usize]) -> Mlp {
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
+        Mlp::from_safetensors(&QNet::new(sizes, &mut rng).to_safetensors()).unwrap()
+    }
+
+    #[test]
+    fn a_network_of_another_shape_is_refused_by_name_not_a_panic_in_evaluation() {
+        // Before the check, Policy::Network of a 14-input network panicked inside the episode
+        // loop ("the network's input size was checked against 15").
+        for (sizes, shape) in [
+            (&[14, 8, 7][..], "14 inputs to 7 outputs"),
+            (&[15, 8, 6], "15 inputs to 6 outputs"),
+        ] {
+            let e = MergeNet::new(mlp(sizes)).unwrap_err().to_string();
+            assert!(
+                e.contains(shape) && e.contains("merge-v0 needs 15 -> 7"),
+                "{e}"
+            );
+        }
+        let ok = Policy::Network(MergeNet::new(mlp(&[15, 8, 7])).unwrap());
+        let s = summarise(&evaluate_baseline(
+            &ScenarioConfig::default(),
+            ok,
+            3,
+            0,
+            Par::Seq,
+            &|_| {},
+        ));
+        assert_eq!(s.episodes, 3);
+    }
+
+    #[test]
+    fn a_planner_that_cannot_be_built_is_refused_before_any_episode() {
+        let bad = DpwConfig {
+            exploration: 0.0,
+            ..DpwConfig::default()
+        };
+        let e = PlannerPolicy::new(Assumption::TrueModel, bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exploration"), "{e}");
+        assert!(PlannerPolicy::new(Assumption::TrueModel, DpwConfig::default()).is_ok());
     }
 }

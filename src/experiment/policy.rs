@@ -3,18 +3,15 @@
 //! against merge-v0's shape), and policies by name (`keep`, `random`, the MCTS baselines of
 //! spec 10, or a file).
 
-use super::error::{ensure, Context, ExperimentError, Result};
-use crate::experiment::eval::{BaselinePolicy, Policy};
-use crate::model::action::N_ACTIONS;
+use super::error::{Context, ExperimentError, Result};
+use crate::experiment::eval::{BaselinePolicy, MergeNet, PlannerPolicy, Policy};
 use crate::model::config::ScenarioConfig;
-use crate::model::observation::OBS_DIM;
 use crate::plan::Assumption;
 use coopmerge_algos::lstm::RecurrentQNet;
 use coopmerge_algos::mcts::DpwConfig;
 use coopmerge_algos::mlp::Mlp;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-use std::sync::Arc;
 
 /// What the policy observes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -66,22 +63,12 @@ impl ObsMode {
 /// or a recurrent one (`lstm.weight_ih`, `lstm.weight_hh`, `lstm.bias`, then `l1.*`, ...),
 /// checked against merge-v0's 15 inputs and 7 actions.
 pub fn policy_from_safetensors(bytes: &[u8]) -> Result<Policy> {
-    let (inputs, outputs, policy) = if RecurrentQNet::is_recurrent(bytes) {
+    Ok(if RecurrentQNet::is_recurrent(bytes) {
         let net = RecurrentQNet::from_safetensors(bytes).map_err(ExperimentError::Other)?;
-        (
-            net.shape.inputs,
-            net.shape.outputs,
-            Policy::Recurrent(Arc::new(net)),
-        )
+        Policy::Recurrent(MergeNet::new(net)?)
     } else {
-        let net = Mlp::from_safetensors(bytes)?;
-        (net.inputs(), net.outputs(), Policy::Network(Arc::new(net)))
-    };
-    ensure!(
-        inputs == OBS_DIM && outputs == N_ACTIONS,
-        "the network maps {inputs} inputs to {outputs} outputs; merge-v0 needs {OBS_DIM} -> {N_ACTIONS}"
-    );
-    Ok(policy)
+        Policy::Network(MergeNet::new(Mlp::from_safetensors(bytes)?)?)
+    })
 }
 
 /// `policy_from_safetensors` of a file, naming the file in any error.
@@ -150,10 +137,7 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
                     }
                 }
             };
-            let dpw = planner.dpw();
-            dpw.validate()
-                .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
-            Policy::Planner { assumption, dpw }
+            Policy::Planner(PlannerPolicy::new(assumption, planner.dpw())?)
         }
         path => policy_from_file(Path::new(path)).with_context(|| format!("--policy {path}"))?,
     })
@@ -179,7 +163,7 @@ mod tests {
         let o = PlannerOptions::default();
         assert!(matches!(
             policy_by_name("mcts-c0.5", &o).unwrap(),
-            Policy::Planner { .. }
+            Policy::Planner(_)
         ));
         for bad in ["mcts-c2", "mcts-x", "mcts-c"] {
             let e = policy_by_name(bad, &o).unwrap_err().to_string();

@@ -20,7 +20,7 @@ use super::train::{
 };
 use super::{claim_dir, read_json, stored, write_json};
 use crate::experiment::eval::{
-    evaluate_baseline, summarise, EpisodeStats, EvalSummary, FilterStats, Policy,
+    evaluate_baseline, summarise, EpisodeStats, EvalSummary, FilterStats, PlannerPolicy, Policy,
 };
 use crate::model::config::ScenarioConfig;
 use crate::par::Par;
@@ -405,10 +405,7 @@ pub fn policy_of(
     k: Option<usize>,
 ) -> Result<Policy> {
     if let Some(assumption) = p.assumption(cfg.mcts.assume_true_desired_speed) {
-        return Ok(Policy::Planner {
-            assumption,
-            dpw: cfg.dpw(),
-        });
+        return Ok(Policy::Planner(PlannerPolicy::new(assumption, cfg.dpw())?));
     }
     policy_from_file(&train_dir(out, p, k.unwrap_or(0)).join(POLICY_FILE))
 }

@@ -52,6 +52,13 @@ pub enum EnvError {
     NeedsReset { env: usize },
     #[error("StepBatch holds {got} envs, the env has {expected}")]
     BatchSize { expected: usize, got: usize },
+    #[error("StepBatch column {column} has {got} entries, expected {expected} for {n_envs} envs")]
+    BatchColumn {
+        column: &'static str,
+        expected: usize,
+        got: usize,
+        n_envs: usize,
+    },
     #[error(transparent)]
     Config(#[from] ConfigError),
 }
@@ -752,12 +759,39 @@ impl VecEnv {
         }
     }
 
+    /// `out` must hold this env's number of envs in every column (its columns are public, so a
+    /// caller can resize one): a column of another length is refused by name here, where the
+    /// step's workers would otherwise index past it.
     fn check_batch(&self, out: &StepBatch) -> Result<(), EnvError> {
-        if out.n_envs() != self.n_envs {
+        let n = self.n_envs;
+        if out.n_envs() != n {
             return Err(EnvError::BatchSize {
-                expected: self.n_envs,
+                expected: n,
                 got: out.n_envs(),
             });
+        }
+        let columns: [(&'static str, usize, usize); 11] = [
+            ("obs", out.obs.len(), n * OBS_DIM),
+            ("reward", out.reward.len(), n),
+            ("terminated", out.terminated.len(), n),
+            ("truncated", out.truncated.len(), n),
+            ("collision", out.collision.len(), n),
+            ("goal", out.goal.len(), n),
+            ("timeout", out.timeout.len(), n),
+            ("episode_length", out.episode_length.len(), n),
+            ("episode_return", out.episode_return.len(), n),
+            ("final_obs", out.final_obs.len(), n * OBS_DIM),
+            ("has_final_obs", out.has_final_obs.len(), n),
+        ];
+        for (column, got, expected) in columns {
+            if got != expected {
+                return Err(EnvError::BatchColumn {
+                    column,
+                    expected,
+                    got,
+                    n_envs: n,
+                });
+            }
         }
         Ok(())
     }
@@ -944,7 +978,9 @@ impl VecEnv {
                     let bc = &mut units[u];
                     let actions = &v.actions[base..base + m];
                     let pre_step = belief.then_some(bc.chunk);
-                    let outcomes = bc.chunk.step_lanes_with(actions, &cfg, n_max, &mut acc);
+                    let outcomes = bc
+                        .chunk
+                        .step_lanes_unchecked(actions, &cfg, n_max, &mut acc);
                     let obs = &mut v.obs[base * OBS_DIM..(base + m) * OBS_DIM];
                     if let (Some(pre), Some(bcfg)) = (&pre_step, &cfg.belief) {
                         let roles = bc.chunk.observe_with_roles(oc, n_max, obs);
