@@ -9,7 +9,9 @@
 # target/release/coopmerge (or $COOPMERGE_BIN): run `cargo build --release` first.
 #
 # `--install-only` stops after installing the test clients (what .ci/run starts early, beside
-# its first compiles: the download waits on the network, the compiles on the CPUs).
+# its first compiles: the download waits on the network, the compiles on the CPUs);
+# `--build-only` stops after building the package, `--test-only` runs the suite on the package
+# built before (.ci/run runs the suite beside the libtorch backend's compile).
 #
 # Environment: PYTHON (default python3), COOPMERGE_VENV (default <repo>/.venv).
 set -euo pipefail
@@ -32,9 +34,14 @@ uv pip install --quiet --python "$venv/bin/python" -r python/requirements-test.t
 if [ "${1:-}" = "--install-only" ]; then
   exit 0
 fi
-echo "python-tests: pip install ./python (maturin builds the extension module) ($(date -u +%T))"
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation \
-  --force-reinstall --no-deps ./python
+if [ "${1:-}" != "--test-only" ]; then
+  echo "python-tests: pip install ./python (maturin builds the extension module) ($(date -u +%T))"
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation \
+    --force-reinstall --no-deps ./python
+fi
+if [ "${1:-}" = "--build-only" ]; then
+  exit 0
+fi
 export COOPMERGE_BIN="${COOPMERGE_BIN:-$root/target/release/coopmerge}"
 # From the repository root, not from python/: there `import coopmerge` would find the source
 # folder python/coopmerge (without the compiled module) before the installed package.

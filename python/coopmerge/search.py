@@ -34,19 +34,18 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import math
 import os
 import sys
 import tempfile
 import time
 import tomllib
-import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from coopmerge import _coopmerge
 from coopmerge._config import overrides
+from coopmerge._ray import import_ray, ray_session, write_atomic
 
 __all__ = ["OBJECTIVES", "SearchError", "check_config", "load_config", "search", "main"]
 
@@ -261,13 +260,7 @@ def _claim(out: Path, text: str) -> None:
         if saved.read_text() != text:
             raise ValueError(f"{out} holds a search with another config; use another --out")
     else:
-        _atomic_write(saved, text)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+        write_atomic(saved, text)
 
 
 def search(
@@ -285,8 +278,8 @@ def search(
     `search.trials`. `address` joins a Ray cluster as in `coopmerge.sweep.sweep`. Rerunning
     with the same config resumes the search from Tune's experiment state. Returns the best
     trial (settings, objective, metrics) and the paths written."""
+    import_ray()
     try:
-        import ray
         from ray import tune
         from ray.tune.search.optuna import OptunaSearch
     except ImportError as e:  # pragma: no cover - depends on the environment
@@ -306,15 +299,8 @@ def search(
         if not quiet:
             print(line, file=sys.stderr, flush=True)
 
-    started_ray = False
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"address": address}
-        if address is None:
-            kwargs.update(num_cpus=num_cpus, include_dashboard=False)
-        ray.init(**{k: v for k, v in kwargs.items() if v is not None}, log_to_driver=verbose)
-        started_ray = True
     t0 = time.time()
-    try:
+    with ray_session(address, num_cpus, None, verbose):
         trainable = tune.with_resources(
             tune.with_parameters(
                 _trainable,
@@ -350,9 +336,6 @@ def search(
             f"{settings['concurrent']} at a time, {goal} {settings['objective']}"
         )
         grid = tuner.fit()
-    finally:
-        if started_ray:
-            ray.shutdown()
     wall = time.time() - t0
     rows = []
     errors = []
@@ -389,7 +372,7 @@ def _csv_cell(v: Any) -> str:
 def _write_results(out: Path, settings, base, rows, best_params, wall, errors) -> dict[str, str]:
     keys = list(rows[0])
     csv = ",".join(keys) + "\n" + "".join(",".join(_csv_cell(r[k]) for k in keys) + "\n" for r in rows)
-    _atomic_write(out / "trials.csv", csv)
+    write_atomic(out / "trials.csv", csv)
     best_tables = trial_config(base, best_params)
     header = (
         f"# The best of {len(rows)} trials of coopmerge.search ({settings['objective']} = "
@@ -398,7 +381,7 @@ def _write_results(out: Path, settings, base, rows, best_params, wall, errors) -
     )
     text = header + _coopmerge.toml_of_json(json.dumps(best_tables))
     best_path = out / "best.toml"
-    _atomic_write(best_path, text)
+    write_atomic(best_path, text)
     _coopmerge.run_config_toml(os.fspath(best_path), [])  # what `coopmerge train --config` reads
     md = [
         f"# coopmerge search\n\n{len(rows)} trials ({len(errors)} failed), {settings['concurrent']} at a time, "
@@ -408,8 +391,8 @@ def _write_results(out: Path, settings, base, rows, best_params, wall, errors) -
         "|" + "---|" * len(keys),
     ]
     md += ["| " + " | ".join(_fmt(r[k]) for k in keys) + " |" for r in rows]
-    _atomic_write(out / "search.md", "\n".join(md) + "\n")
-    _atomic_write(
+    write_atomic(out / "search.md", "\n".join(md) + "\n")
+    write_atomic(
         out / "search.json",
         json.dumps({"settings": settings, "trials": rows, "errors": errors, "wall_s": wall,
                     "best_params": best_params}, indent=2, default=str) + "\n",

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from coopmerge import _coopmerge
+from coopmerge._ray import import_ray, ray_session, write_atomic
 from coopmerge.api import _sources
 
 __all__ = ["SweepError", "sweep", "main"]
@@ -47,16 +48,6 @@ _LOCAL_ONLY = ("checkpoints",)
 
 class SweepError(RuntimeError):
     """Some runs of a sweep failed; the finished ones are in the output directory."""
-
-
-def _ray():
-    try:
-        import ray
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "coopmerge.sweep needs Ray: pip install 'coopmerge[ray]' (or 'ray[tune]')"
-        ) from e
-    return ray
 
 
 _BUILD_ID: str | None = None
@@ -146,9 +137,7 @@ def _clean_leftovers(runs: Path) -> None:
 
 
 def _write_json(path: Path, value: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
-    tmp.write_text(json.dumps(value, indent=2) + "\n")
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(value, indent=2) + "\n")
 
 
 def sweep(
@@ -194,7 +183,7 @@ def sweep(
     config to resume; a directory holding another grid is refused (ValueError). Raises
     SweepError, naming each run that failed, when some did; the finished ones are kept.
     """
-    ray = _ray()
+    import_ray()  # before any file is written: a missing Ray is said at once
     out = Path(out)
     file, value_sets = _sources(config, values, "ablation")
     sets = value_sets + list(sets)
@@ -213,72 +202,64 @@ def sweep(
             print(line, file=sys.stderr, flush=True)
 
     say(f"sweep: {total} runs, {total - len(todo)} finished earlier, {len(todo)} to run on Ray")
-    started_ray = False
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"address": address, "runtime_env": dict(runtime_env) if runtime_env else None}
-        if address is None:
-            kwargs.update(num_cpus=num_cpus, include_dashboard=False)
-        ray.init(**{k: v for k, v in kwargs.items() if v is not None}, log_to_driver=verbose)
-        started_ray = True
     records: list[dict[str, Any]] = []
     failures: list[str] = []
     t0 = time.time()
-    try:
-        task = ray.remote(run_in_worker).options(
-            num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=False
-        )
-        pending = {}
-        for r in todo:
-            scratch = None if worker_scratch is None else os.fspath(worker_scratch)
-            ref = task.remote(config_toml, r["cell"], r["seed"], r["name"], verbose, scratch)
-            pending[ref] = (r, time.time())
-        done = total - len(todo)
-        mine = build_id()
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            ref = ready[0]
-            r, submitted = pending.pop(ref)
-            label = f"{r['cell_name']} seed {r['seed']}"
-            try:
-                res = ray.get(ref)
-            except Exception as e:  # the task's error, or its worker's death after the retries
-                failures.append(f"{label}: {type(e).__name__}: {_short(e)}")
-                say(f"sweep: {label} FAILED: {_short(e)}")
-                continue
-            if res["build_id"] != mine:
-                failures.append(
-                    f"{label}: the worker on {res['host']} runs another build of coopmerge "
-                    f"(module sha256 {res['build_id'][:12]}, here {mine[:12]}); install the same "
-                    "wheel on every node"
-                )
-                continue
-            _install(runs_dir, r["name"], res["files"])
-            done += 1
-            e = res["eval"]
-            record = {
-                "name": r["name"],
-                "cell": r["cell_name"],
-                "seed": r["seed"],
-                "host": res["host"],
-                "node_id": res["node_id"],
-                "pid": res["pid"],
-                "run_s": res["run_s"],
-                "train_s": e["train_s"],
-                "eval_s": e["eval_s"],
-                "submitted_to_installed_s": time.time() - submitted,
-                "bytes": sum(len(b) for b in res["files"].values()),
-            }
-            records.append(record)
-            say(
-                f"sweep: [{done}/{total}] {label}: collisions {e['collision_pct']:.1f} %, steps "
-                f"{e['avg_steps']:.2f}, time-outs {e['timeout_pct']:.1f} % "
-                f"({res['host']}, {res['run_s']:.1f} s)"
+    # A rerun with every run finished needs no cluster.
+    if todo:
+        with ray_session(address, num_cpus, runtime_env, verbose) as ray:
+            task = ray.remote(run_in_worker).options(
+                num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=False
             )
-            if on_result is not None:
-                on_result(record)
-    finally:
-        if started_ray:
-            ray.shutdown()
+            pending = {}
+            for r in todo:
+                scratch = None if worker_scratch is None else os.fspath(worker_scratch)
+                ref = task.remote(config_toml, r["cell"], r["seed"], r["name"], verbose, scratch)
+                pending[ref] = (r, time.time())
+            done = total - len(todo)
+            mine = build_id()
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                ref = ready[0]
+                r, submitted = pending.pop(ref)
+                label = f"{r['cell_name']} seed {r['seed']}"
+                try:
+                    res = ray.get(ref)
+                except Exception as e:  # the task's error, or its worker's death after the retries
+                    failures.append(f"{label}: {type(e).__name__}: {_short(e)}")
+                    say(f"sweep: {label} FAILED: {_short(e)}")
+                    continue
+                if res["build_id"] != mine:
+                    failures.append(
+                        f"{label}: the worker on {res['host']} runs another build of coopmerge "
+                        f"(module sha256 {res['build_id'][:12]}, here {mine[:12]}); install the same "
+                        "wheel on every node"
+                    )
+                    continue
+                _install(runs_dir, r["name"], res["files"])
+                done += 1
+                e = res["eval"]
+                record = {
+                    "name": r["name"],
+                    "cell": r["cell_name"],
+                    "seed": r["seed"],
+                    "host": res["host"],
+                    "node_id": res["node_id"],
+                    "pid": res["pid"],
+                    "run_s": res["run_s"],
+                    "train_s": e["train_s"],
+                    "eval_s": e["eval_s"],
+                    "submitted_to_installed_s": time.time() - submitted,
+                    "bytes": sum(len(b) for b in res["files"].values()),
+                }
+                records.append(record)
+                say(
+                    f"sweep: [{done}/{total}] {label}: collisions {e['collision_pct']:.1f} %, steps "
+                    f"{e['avg_steps']:.2f}, time-outs {e['timeout_pct']:.1f} % "
+                    f"({res['host']}, {res['run_s']:.1f} s)"
+                )
+                if on_result is not None:
+                    on_result(record)
     wall = time.time() - t0
     # sweep.json: where every run of the grid ran, over all the sessions that made them.
     log_path = out / "sweep.json"

@@ -4,8 +4,6 @@ what the CLI prints, as dicts."""
 import json
 import os
 
-import pytest
-
 import coopmerge
 from conftest import run_cli
 

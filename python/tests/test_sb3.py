@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 sb3 = pytest.importorskip("stable_baselines3")
-from stable_baselines3.common.env_checker import check_env  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor  # noqa: E402
 
 import coopmerge  # noqa: E402

@@ -24,7 +24,8 @@ from coopmerge.sweep import SweepError, sweep
 
 from conftest import run_cli
 
-# 2 cells x 2 seeds; each run takes about 2 s, long enough for a node to die under one.
+# 2 cells x 2 seeds; each run takes about half a second, long enough for a node to die under
+# one (the kill waits until a worker is seen training).
 GRID = """
 [ablation]
 cells = [{ algo = "ddqn", obs = "plain" }, { algo = "dqn", obs = "belief" }]
@@ -32,8 +33,8 @@ seeds = [0, 1]
 eval_episodes = 20
 parallel = 2
 [train]
-steps = 50000
-checkpoint_every = 20000
+steps = 20000
+checkpoint_every = 10000
 [dqn]
 train_start = 500
 """

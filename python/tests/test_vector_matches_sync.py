@@ -2,7 +2,6 @@
 (the scalar engine, one env at a time): the same observations, rewards, flags and infos for
 the same seed and actions, in every autoreset mode, over many episode ends."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv

@@ -11,7 +11,7 @@ use super::overrides::tree_of;
 use super::policy::{policy_from_safetensors, ObsMode};
 use super::{claim_dir, Claim};
 use crate::experiment::eval::{evaluate_baseline, summarise, EvalSummary};
-use crate::experiment::learn::MergeVecEnv;
+use crate::experiment::learn::{MergeVecEnv, Outcomes};
 use crate::model::config::ScenarioConfig;
 use crate::par::Par;
 use coopmerge_algos::backend::{BackendKind, DeviceKind};
@@ -439,6 +439,24 @@ struct LoopState {
     best_return: Option<f64>,
     best_params: Option<Vec<f32>>,
     metrics: String,
+    /// the returns of the episodes finished since the last metrics row, and where that row
+    /// was: the next row after a resume covers the same episodes as without the stop.
+    /// (Checkpoints written before 2026-12-20 lack them; their first row after a resume
+    /// covers the episodes since the checkpoint only.)
+    #[serde(default)]
+    log_window: Vec<f32>,
+    #[serde(default)]
+    log_mark: Option<LogMark>,
+}
+
+/// The env steps and outcome counts at the last metrics row.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+struct LogMark {
+    env_steps: u64,
+    episodes: u64,
+    collisions: u64,
+    goals: u64,
+    timeouts: u64,
 }
 
 /// The trained network in a run directory (written last, atomically: a run with it is done).
@@ -527,13 +545,21 @@ fn evaluate(cfg: &RunConfig, agent: &Agent, episodes: usize, seed: u64) -> Resul
     )))
 }
 
-/// A new run of `cfg` in `dir` (created; `config.toml` and `command.txt` written first).
+/// A new run of `cfg` in `dir` (created; `config.toml` and `command.txt` written first). A
+/// directory that holds a run already is refused: its checkpoints and results would be
+/// overwritten, or mixed with the new run's.
 pub fn train(
     cfg: &RunConfig,
     dir: &Path,
     command: &str,
     obs: &dyn Observer,
 ) -> Result<TrainReport> {
+    ensure!(
+        !dir.join(CONFIG_FILE).exists(),
+        "{} holds a run already (its config.toml): continue it with --resume {}, or use another --out",
+        dir.display(),
+        dir.display()
+    );
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     write_atomic(&dir.join(CONFIG_FILE), toml::to_string(cfg)?.as_bytes())?;
     write_atomic(&dir.join("command.txt"), command.as_bytes())?;
@@ -559,7 +585,16 @@ pub fn resume(
     }
     cfg.finish()?;
     write_atomic(&dir.join("command-resume.txt"), command.as_bytes())?;
-    train_run(&cfg, dir, true, "train", obs)
+    // A run stopped before its first checkpoint has only its config: it starts again from
+    // step 0, which gives the bits it would have had (the seed is in the config).
+    let from_checkpoint = dir.join("checkpoints/LATEST").exists();
+    if !from_checkpoint {
+        obs.note(&format!(
+            "{}: no checkpoint yet; training again from step 0",
+            dir.display()
+        ));
+    }
+    train_run(&cfg, dir, from_checkpoint, "train", obs)
 }
 
 /// Train (or, with `resume`, continue from the latest checkpoint in `dir`) the run `cfg`
@@ -588,6 +623,8 @@ pub fn train_run(
         best_return: None,
         best_params: None,
         metrics: METRICS_HEADER.to_string(),
+        log_window: Vec::new(),
+        log_mark: None,
     };
     let learner_error = |e: coopmerge_algos::env::EnvError| ExperimentError::Other(e.to_string());
     let mut trainer = if resume {
@@ -648,10 +685,30 @@ pub fn train_run(
     };
     let mut next_ckpt = next_multiple(t.checkpoint_every);
     let mut next_eval = next_multiple(t.eval_every);
+    // The metrics window continues where the checkpoint left it (empty on a new run).
     let (mut window, mut last) = (
-        Vec::new(),
-        (agent.env_steps(), *outcomes.lock().unwrap(), 0.0f64),
+        std::mem::take(&mut state.log_window),
+        match state.log_mark.take() {
+            Some(m) => (
+                m.env_steps,
+                Outcomes {
+                    episodes: m.episodes,
+                    collisions: m.collisions,
+                    goals: m.goals,
+                    timeouts: m.timeouts,
+                },
+                0.0f64,
+            ),
+            None => (agent.env_steps(), *outcomes.lock().unwrap(), 0.0f64),
+        },
     );
+    let mark_of = |last: &(u64, Outcomes, f64)| LogMark {
+        env_steps: last.0,
+        episodes: last.1.episodes,
+        collisions: last.1.collisions,
+        goals: last.1.goals,
+        timeouts: last.1.timeouts,
+    };
     let task = obs.task(label, t.steps);
     let start = Instant::now();
     while agent.env_steps() < t.steps {
@@ -731,6 +788,8 @@ pub fn train_run(
         if p.env_steps >= next_ckpt {
             next_ckpt += t.checkpoint_every;
             state.progress = p.clone();
+            state.log_window.clone_from(&window);
+            state.log_mark = Some(mark_of(&last));
             write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
             save_checkpoint(dir, &agent, &env, &state, t.checkpoint_replay)?;
         }
@@ -738,6 +797,8 @@ pub fn train_run(
     task.finish();
     let train_s = start.elapsed().as_secs_f64();
     state.progress = trainer.progress.clone();
+    state.log_window.clone_from(&window);
+    state.log_mark = Some(mark_of(&last));
     write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
     save_checkpoint(dir, &agent, &env, &state, t.checkpoint_replay)?;
     if let Some(best) = &state.best_params {

@@ -1,0 +1,346 @@
+//! A run killed with SIGKILL at any moment and resumed gives the uninterrupted run's outputs
+//! byte for byte, and its directory never holds a partial file (issue 34, item 3): `train`
+//! (feed-forward and recurrent) and `ablation` are started, killed after seeded random delays,
+//! resumed until they finish, and compared with a run made straight through. After every kill,
+//! every file of the directory that is not a `.tmp` of an unfinished atomic write must parse.
+//! Each test makes 4 kills; `COOPMERGE_KILLS=N` makes N (`scripts/kill-resume.sh`, the
+//! documented run in docs/benchmarks.md).
+
+use rand::{RngExt, SeedableRng};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+mod common;
+use common::ok;
+
+/// What a run's metrics.csv measures of the machine rather than of the run.
+const WALL_COLUMNS: [&str; 2] = ["time/env_sps", "wall_s"];
+
+/// Every file under `dir` is whole: JSON and TOML parse, safetensors deserialise, CSVs end
+/// with a line end. `.tmp` files are the unfinished halves of atomic writes, never read.
+fn assert_no_partial_file(dir: &Path) {
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            if name.ends_with(".tmp") {
+                continue;
+            }
+            let bytes = std::fs::read(&p).unwrap();
+            let what = p.display();
+            match p.extension().and_then(|x| x.to_str()) {
+                Some("json") => {
+                    serde_json::from_slice::<serde_json::Value>(&bytes)
+                        .unwrap_or_else(|e| panic!("{what}: partial JSON ({e})"));
+                }
+                Some("toml") => {
+                    toml::from_str::<toml::Table>(std::str::from_utf8(&bytes).unwrap())
+                        .unwrap_or_else(|e| panic!("{what}: partial TOML ({e})"));
+                }
+                Some("safetensors") => {
+                    coopmerge_algos::checkpoint::read_safetensors(&p)
+                        .unwrap_or_else(|e| panic!("{what}: partial safetensors ({e})"));
+                }
+                Some("csv") => {
+                    assert!(
+                        bytes.is_empty() || bytes.ends_with(b"\n"),
+                        "{what}: no final line end"
+                    );
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// metrics.csv without the columns that time the machine.
+fn metrics_without_wall_times(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !WALL_COLUMNS.contains(&header[i]))
+        .collect();
+    std::iter::once(header.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        .chain(lines.map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| f[i].to_string()).collect()
+        }))
+        .collect()
+}
+
+/// Kill-and-resume sequences until `kills` kills have landed: each sequence starts a run in a
+/// new directory `dir_of(k)` (`start`; `resume` once it was started), kills every attempt with
+/// SIGKILL after a delay drawn from `rng` below `max_delay` (0.6 of an uninterrupted run's time)
+/// until an attempt finishes by itself, checks after every kill that no file is partial, and
+/// hands the finished directory to `verify`. Returns the kills that landed, in how many
+/// sequences.
+#[allow(clippy::too_many_arguments)]
+fn kill_and_resume(
+    start: &dyn Fn(&Path) -> Vec<String>,
+    resume: &dyn Fn(&Path) -> Vec<String>,
+    started: &dyn Fn(&Path) -> bool,
+    dir_of: &dyn Fn(usize) -> std::path::PathBuf,
+    verify: &dyn Fn(&Path),
+    kills: usize,
+    max_delay: Duration,
+    rng: &mut rand_xoshiro::Xoshiro256PlusPlus,
+) -> (usize, usize) {
+    let (mut landed, mut sequences) = (0, 0);
+    while landed < kills {
+        assert!(
+            sequences < 4 * kills.max(1),
+            "{landed} kills landed in {sequences} runs"
+        );
+        let dir = dir_of(sequences);
+        sequences += 1;
+        loop {
+            let args = if started(&dir) {
+                resume(&dir)
+            } else {
+                start(&dir)
+            };
+            let mut child = Command::new(env!("CARGO_BIN_EXE_coopmerge"))
+                .args(&args)
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap();
+            let delay = max_delay.mul_f64(rng.random_range(0.0..1.0));
+            let t = Instant::now();
+            while t.elapsed() < delay && child.try_wait().unwrap().is_none() {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if child.try_wait().unwrap().is_none() {
+                child.kill().unwrap(); // SIGKILL on Unix
+                child.wait().unwrap();
+                landed += 1;
+                if dir.exists() {
+                    assert_no_partial_file(&dir);
+                }
+                continue;
+            }
+            let out = child.wait_with_output().unwrap();
+            assert!(
+                out.status.success(),
+                "{args:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            break;
+        }
+        assert_no_partial_file(&dir);
+        verify(&dir);
+    }
+    (landed, sequences)
+}
+
+/// Kills per test: 4, or `COOPMERGE_KILLS`.
+fn kills() -> usize {
+    std::env::var("COOPMERGE_KILLS")
+        .ok()
+        .map(|v| v.parse().expect("COOPMERGE_KILLS must be a number"))
+        .unwrap_or(4)
+}
+
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| s.to_string()).collect()
+}
+
+fn train_args(out: &Path, algo: &str) -> Vec<String> {
+    strings(&[
+        "train",
+        "--algo",
+        algo,
+        "--steps",
+        "12000",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "train.checkpoint_every=1500",
+        "--set",
+        "train.final_eval_episodes=10",
+        "--set",
+        "dqn.train_start=500",
+        "--set",
+        "drqn.train_start=500",
+        "--set",
+        "drqn.trace_length=4",
+        "--set",
+        "drqn.batch_size=4",
+        "--set",
+        "drqn.buffer_size=20000",
+    ])
+}
+
+fn train_is_resumed_exactly_after_random_kills(algo: &str, seed: u64) {
+    let tmp = tempfile::tempdir().unwrap();
+    let straight = tmp.path().join("straight");
+    ok(&train_args(&straight, algo)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let t = Instant::now();
+    ok(&train_args(&tmp.path().join("timing"), algo)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let run_time = t.elapsed();
+
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+    let eval = |d: &Path| {
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(d.join("eval.json")).unwrap()).unwrap();
+        v.as_object_mut()
+            .unwrap()
+            .retain(|k, _| !k.contains("second"));
+        v
+    };
+    let verify = |killed: &Path| {
+        assert_eq!(
+            std::fs::read(killed.join("policy.safetensors")).unwrap(),
+            std::fs::read(straight.join("policy.safetensors")).unwrap(),
+            "{algo}: the killed and resumed run ends with another network"
+        );
+        assert_eq!(
+            metrics_without_wall_times(&killed.join("metrics.csv")),
+            metrics_without_wall_times(&straight.join("metrics.csv")),
+            "{algo}: the killed and resumed run logged other metrics"
+        );
+        assert_eq!(eval(killed), eval(&straight), "{algo}: eval.json");
+    };
+    let (landed, runs) = kill_and_resume(
+        &|d| train_args(d, algo),
+        &|d| strings(&["train", "--resume", d.to_str().unwrap()]),
+        &|d| d.join("config.toml").exists(),
+        &|k| tmp.path().join(format!("killed-{k}")),
+        &verify,
+        kills(),
+        run_time.mul_f64(0.6),
+        &mut rng,
+    );
+    eprintln!("{algo}: {landed} kills landed in {runs} runs, each resumed to the same bits");
+}
+
+#[test]
+fn double_dqn_training_killed_at_random_moments_resumes_to_the_same_bits() {
+    train_is_resumed_exactly_after_random_kills("ddqn", 1);
+}
+
+#[test]
+fn drqn_training_killed_at_random_moments_resumes_to_the_same_bits() {
+    train_is_resumed_exactly_after_random_kills("drqn", 2);
+}
+
+#[test]
+fn an_ablation_killed_at_random_moments_resumes_to_the_same_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let grid = tmp.path().join("grid.toml");
+    std::fs::write(
+        &grid,
+        r#"
+[ablation]
+cells = [{ algo = "ddqn", obs = "plain" }, { algo = "dqn", obs = "belief" }]
+seeds = [0, 1]
+eval_episodes = 10
+parallel = 2
+[train]
+steps = 6000
+checkpoint_every = 1500
+[dqn]
+train_start = 500
+"#,
+    )
+    .unwrap();
+    let args = |out: &Path| {
+        strings(&[
+            "ablation",
+            "--config",
+            grid.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let straight = tmp.path().join("straight");
+    let t = Instant::now();
+    ok(&args(&straight)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let run_time = t.elapsed();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3);
+    let verify = |killed: &Path| {
+        assert_eq!(
+            std::fs::read(killed.join("ablation.csv")).unwrap(),
+            std::fs::read(straight.join("ablation.csv")).unwrap()
+        );
+        for run in std::fs::read_dir(straight.join("runs")).unwrap() {
+            let name = run.unwrap().file_name();
+            assert_eq!(
+                std::fs::read(killed.join("runs").join(&name).join("policy.safetensors")).unwrap(),
+                std::fs::read(straight.join("runs").join(&name).join("policy.safetensors"))
+                    .unwrap(),
+                "{name:?}"
+            );
+        }
+    };
+    let (landed, runs) = kill_and_resume(
+        &|d| args(d),
+        &|d| args(d), // the same command resumes an ablation
+        &|_| false,
+        &|k| tmp.path().join(format!("killed-{k}")),
+        &verify,
+        kills(),
+        run_time.mul_f64(0.6),
+        &mut rng,
+    );
+    eprintln!("ablation: {landed} kills landed in {runs} runs, each resumed to the same table");
+}
+
+#[test]
+fn a_run_killed_before_its_first_checkpoint_resumes_from_step_0() {
+    // Its directory holds only the config (and the command); --resume used to fail with "no
+    // checkpoint in the run directory".
+    let tmp = tempfile::tempdir().unwrap();
+    let straight = tmp.path().join("straight");
+    ok(&train_args(&straight, "ddqn")
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let early = tmp.path().join("early");
+    std::fs::create_dir(&early).unwrap();
+    std::fs::copy(straight.join("config.toml"), early.join("config.toml")).unwrap();
+    let out = ok(&["train", "--resume", early.to_str().unwrap()]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no checkpoint yet"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(early.join("policy.safetensors")).unwrap(),
+        std::fs::read(straight.join("policy.safetensors")).unwrap()
+    );
+}
+
+#[test]
+fn train_refuses_a_directory_that_holds_a_run() {
+    // It overwrote the run's files and mixed its checkpoints with the new run's.
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let args = train_args(&run, "ddqn");
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let policy = std::fs::read(run.join("policy.safetensors")).unwrap();
+    common::fails_with(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        "holds a run already",
+    );
+    assert_eq!(
+        std::fs::read(run.join("policy.safetensors")).unwrap(),
+        policy
+    );
+}
