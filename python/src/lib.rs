@@ -497,6 +497,20 @@ fn path_opt(p: Option<PathBuf>) -> Option<PathBuf> {
     p.filter(|p| !p.as_os_str().is_empty())
 }
 
+/// The run config of `coopmerge train --config FILE --set ...`: the defaults, then the TOML file
+/// `config`, then `sets`, checked (`RunConfig::finish`).
+fn run_config(config: Option<PathBuf>, sets: &[String]) -> Result<RunConfig, ExperimentError> {
+    let config = path_opt(config);
+    let sources = Sources {
+        file: config.as_deref(),
+        values: Vec::new(),
+        sets,
+    };
+    let mut cfg: RunConfig = sources.resolve(RunConfig::defaults_tree(), "run config")?;
+    cfg.finish()?;
+    Ok(cfg)
+}
+
 /// Train a policy (`coopmerge train`): the run config is the defaults, then the TOML file
 /// `config`, then `sets` (`KEY=VALUE`, as `--set`); the run directory is `out` (default
 /// `runs/merge-v0__ALGO__OBS__seedK__UNIXTIME`). With `resume`, continue the interrupted run
@@ -517,15 +531,7 @@ fn train_json(
         .detach(|| match path_opt(resume) {
             Some(dir) => train::resume(&dir, None, None, command, &log),
             None => {
-                let config = path_opt(config);
-                let sources = Sources {
-                    file: config.as_deref(),
-                    values: Vec::new(),
-                    sets: &sets,
-                };
-                let mut cfg: RunConfig =
-                    sources.resolve(RunConfig::defaults_tree(), "run config")?;
-                cfg.finish()?;
+                let cfg = run_config(config, &sets)?;
                 let dir = path_opt(out).unwrap_or_else(|| cfg.default_dir());
                 train::train(&cfg, &dir, command, &log)
             }
@@ -554,7 +560,7 @@ fn evaluate_json(
     let report = py
         .detach(|| evaluate_policy(&scenario, &req, &log))
         .map_err(experiment_error)?;
-    serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    json_of(&report)
 }
 
 /// Reproduce the paper's table (`coopmerge reproduce`) in `out`: the embedded configs/paper.toml,
@@ -584,7 +590,7 @@ fn reproduce_json(
             reproduce_paper(&cfg, Path::new(&out), command, &log)
         })
         .map_err(experiment_error)?;
-    serde_json::to_string(&summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    json_of(&summary)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -607,6 +613,10 @@ fn ablation_config(
 
 fn json_of(value: &impl serde::Serialize) -> PyResult<String> {
     serde_json::to_string(value).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+fn toml_of(value: &impl serde::Serialize) -> PyResult<String> {
+    toml::to_string(value).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
 
 /// Run the whole grid here (`coopmerge ablation`), `ablation.parallel` runs at a time. Returns
@@ -649,7 +659,7 @@ fn ablation_prepare(
         Ok((cfg, runs))
     })()
     .map_err(experiment_error)?;
-    let text = toml::to_string(&cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let text = toml_of(&cfg)?;
     let runs: Vec<serde_json::Value> = runs
         .iter()
         .map(|(cell, seed, done)| {
@@ -713,19 +723,7 @@ fn ablation_report(config_toml: &str, out: PathBuf, command: &str) -> PyResult<S
 #[pyfunction]
 #[pyo3(signature = (config=None, sets=Vec::new()))]
 fn run_config_toml(config: Option<PathBuf>, sets: Vec<String>) -> PyResult<String> {
-    let config = path_opt(config);
-    let sources = Sources {
-        file: config.as_deref(),
-        values: Vec::new(),
-        sets: &sets,
-    };
-    let cfg = (|| {
-        let mut cfg: RunConfig = sources.resolve(RunConfig::defaults_tree(), "run config")?;
-        cfg.finish()?;
-        Ok(cfg)
-    })()
-    .map_err(experiment_error)?;
-    toml::to_string(&cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    toml_of(&run_config(config, &sets).map_err(experiment_error)?)
 }
 
 /// A JSON object as a TOML document (tables for objects), for the configs Python writes.
