@@ -14,7 +14,10 @@
 //! - [`experiment`]: policies, evaluation, training, the paper's reproduction, ablations,
 //!   figures: what the CLI, Python and sweeps call.
 //!
-//! [`par`] (explicit parallelism) and [`rng`] (the per-env stream rule) serve every layer.
+//! [`fuzz`] holds the fuzz targets' entry points (fuzz/, issue 34).
+//!
+//! [`par`] (explicit parallelism), [`rng`] (the per-env stream rule) and [`mem`] (the memory
+//! estimates that refuse work too large for the machine) serve every layer.
 
 // Index loops over parallel SoA arrays read better than zipped iterators; negated float
 // comparisons and hand-written clamps are deliberate (NaN must fall into a defined branch).
@@ -27,6 +30,8 @@
 pub mod belief;
 pub mod engine;
 pub mod experiment;
+pub mod fuzz;
+pub mod mem;
 pub mod model;
 pub mod par;
 pub mod plan;

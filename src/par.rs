@@ -1,5 +1,15 @@
 //! Parallelism as an explicit parameter (as faer's `Par`): results never depend on it.
 
+/// The most threads any setting may ask for: a pool is real threads, and a typo of a thread
+/// count (1000000 for 1000) must be an error naming the setting, not a machine brought down by
+/// a million spawned threads.
+pub const MAX_THREADS: usize = 1024;
+
+/// Whether `n` threads may be asked for (1..=`MAX_THREADS`).
+pub fn threads_ok(n: usize) -> bool {
+    (1..=MAX_THREADS).contains(&n)
+}
+
 /// How many threads a batched operation may use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Par {

@@ -25,6 +25,8 @@ pub enum Domain {
     Scenario = 0x5CE4_A510,
     /// actions of the built-in random policy
     Policy = 0x9011_C1E5,
+    /// the reset seeds of the soak's jobs (`experiment::soak`)
+    Soak = 0x50A4_5EED,
 }
 
 /// SplitMix64 finaliser (Vigna), a bijection on u64 with good avalanche.

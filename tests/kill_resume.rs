@@ -1,6 +1,6 @@
 //! A run killed with SIGKILL at any moment and resumed gives the uninterrupted run's outputs
 //! byte for byte, and its directory never holds a partial file (issue 34, item 3): `train`
-//! (feed-forward and recurrent) and `ablation` are started, killed after seeded random delays,
+//! (feed-forward and recurrent), `reproduce` and `ablation` are started, killed after seeded random delays,
 //! resumed until they finish, and compared with a run made straight through. After every kill,
 //! every file of the directory that is not a `.tmp` of an unfinished atomic write must parse.
 //! Each test makes 4 kills; `COOPMERGE_KILLS=N` makes N (`scripts/kill-resume.sh`, the
@@ -12,68 +12,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::ok;
-
-/// What a run's metrics.csv measures of the machine rather than of the run.
-const WALL_COLUMNS: [&str; 2] = ["time/env_sps", "wall_s"];
-
-/// Every file under `dir` is whole: JSON and TOML parse, safetensors deserialise, CSVs end
-/// with a line end. `.tmp` files are the unfinished halves of atomic writes, never read.
-fn assert_no_partial_file(dir: &Path) {
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-                continue;
-            }
-            let name = p.file_name().unwrap().to_string_lossy().to_string();
-            if name.ends_with(".tmp") {
-                continue;
-            }
-            let bytes = std::fs::read(&p).unwrap();
-            let what = p.display();
-            match p.extension().and_then(|x| x.to_str()) {
-                Some("json") => {
-                    serde_json::from_slice::<serde_json::Value>(&bytes)
-                        .unwrap_or_else(|e| panic!("{what}: partial JSON ({e})"));
-                }
-                Some("toml") => {
-                    toml::from_str::<toml::Table>(std::str::from_utf8(&bytes).unwrap())
-                        .unwrap_or_else(|e| panic!("{what}: partial TOML ({e})"));
-                }
-                Some("safetensors") => {
-                    coopmerge_algos::checkpoint::read_safetensors(&p)
-                        .unwrap_or_else(|e| panic!("{what}: partial safetensors ({e})"));
-                }
-                Some("csv") => {
-                    assert!(
-                        bytes.is_empty() || bytes.ends_with(b"\n"),
-                        "{what}: no final line end"
-                    );
-                }
-                _ => {}
-            }
-        }
-    }
-}
-
-/// metrics.csv without the columns that time the machine.
-fn metrics_without_wall_times(path: &Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let keep: Vec<usize> = (0..header.len())
-        .filter(|&i| !WALL_COLUMNS.contains(&header[i]))
-        .collect();
-    std::iter::once(header.iter().map(|s| s.to_string()).collect::<Vec<_>>())
-        .chain(lines.map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| f[i].to_string()).collect()
-        }))
-        .collect()
-}
+use common::{assert_no_partial_file, metrics_without_wall_times, ok};
 
 /// Kill-and-resume sequences until `kills` kills have landed: each sequence starts a run in a
 /// new directory `dir_of(k)` (`start`; `resume` once it was started), kills every attempt with
@@ -300,6 +239,65 @@ train_start = 500
         &mut rng,
     );
     eprintln!("ablation: {landed} kills landed in {runs} runs, each resumed to the same table");
+}
+
+#[test]
+fn a_reproduction_killed_at_random_moments_resumes_to_the_same_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = |out: &Path| {
+        strings(&[
+            "reproduce",
+            "--quick",
+            "--set",
+            "quick.steps=6000",
+            "--set",
+            "quick.eval_episodes=10",
+            "--set",
+            "mcts.iterations=5",
+            "--set",
+            "mcts.depth=5",
+            "--set",
+            "reproduce.gif=false",
+            "--set",
+            "train.checkpoint_every=1500",
+            "--set",
+            "dqn.train_start=500",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let straight = tmp.path().join("straight");
+    let t = Instant::now();
+    ok(&args(&straight)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let run_time = t.elapsed();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(4);
+    let verify = |killed: &Path| {
+        assert_eq!(
+            metrics_without_wall_times(&killed.join("results.csv")),
+            metrics_without_wall_times(&straight.join("results.csv"))
+        );
+        for run in std::fs::read_dir(straight.join("train")).unwrap() {
+            let name = run.unwrap().file_name();
+            let policy = |d: &Path| {
+                std::fs::read(d.join("train").join(&name).join("policy.safetensors")).unwrap()
+            };
+            assert_eq!(policy(killed), policy(&straight), "{name:?}");
+        }
+    };
+    let (landed, runs) = kill_and_resume(
+        &|d| args(d),
+        &|d| args(d), // the same command resumes a reproduction
+        &|_| false,
+        &|k| tmp.path().join(format!("killed-{k}")),
+        &verify,
+        kills(),
+        run_time.mul_f64(0.6),
+        &mut rng,
+    );
+    eprintln!("reproduce: {landed} kills landed in {runs} runs, each resumed to the same table");
 }
 
 #[test]

@@ -13,10 +13,11 @@ pub const FORMAT_VERSION: u32 = 1;
 /// A checkpoint that cannot be written or used.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         path: String,
-        source: std::io::Error,
+        /// the I/O error, in the message (not a `source()`: the message is whole on its own)
+        cause: std::io::Error,
     },
     #[error("corrupt checkpoint {path}: {message}")]
     Corrupt { path: String, message: String },
@@ -31,9 +32,9 @@ pub enum CheckpointError {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
-    move |source| CheckpointError::Io {
+    move |cause| CheckpointError::Io {
         path: path.display().to_string(),
-        source,
+        cause,
     }
 }
 

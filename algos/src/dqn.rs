@@ -355,9 +355,9 @@ impl Dqn {
     /// moments and step, the counters, the RNG, and with `with_replay` the whole replay buffer,
     /// so that loading it continues the run exactly.
     pub fn save(&self, dir: &Path, with_replay: bool) -> Result<(), CheckpointError> {
-        std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Io {
+        std::fs::create_dir_all(dir).map_err(|cause| CheckpointError::Io {
             path: dir.display().to_string(),
-            source,
+            cause,
         })?;
         let n = self.nets.n_params();
         let nets = self.nets.state();

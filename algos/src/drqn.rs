@@ -500,9 +500,9 @@ impl Learner for Drqn {
     }
 
     fn save(&self, dir: &Path, with_replay: bool) -> Result<(), CheckpointError> {
-        std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Io {
+        std::fs::create_dir_all(dir).map_err(|cause| CheckpointError::Io {
             path: dir.display().to_string(),
-            source,
+            cause,
         })?;
         let mut t = Tensors::new();
         let mut put = |name: &str, v: &[f32]| {

@@ -11,10 +11,11 @@ use std::path::Path;
 /// A network file that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}: {cause}")]
     Io {
         path: String,
-        source: std::io::Error,
+        /// the I/O error, in the message (not a `source()`: the message is whole on its own)
+        cause: std::io::Error,
     },
     #[error("not a valid safetensors file: {0}")]
     Format(String),
@@ -147,9 +148,9 @@ impl Mlp {
 
     /// Load a safetensors file.
     pub fn load(path: &Path) -> Result<Self, ModelError> {
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+        let bytes = std::fs::read(path).map_err(|cause| ModelError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::from_safetensors(&bytes)
     }

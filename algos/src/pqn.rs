@@ -936,9 +936,9 @@ pub(crate) fn write_checkpoint(
     tensors: &Tensors,
     state: &impl serde::Serialize,
 ) -> Result<(), CheckpointError> {
-    std::fs::create_dir_all(dir).map_err(|source| CheckpointError::Io {
+    std::fs::create_dir_all(dir).map_err(|cause| CheckpointError::Io {
         path: dir.display().to_string(),
-        source,
+        cause,
     })?;
     write_atomic(
         &dir.join(format!("{name}.safetensors")),

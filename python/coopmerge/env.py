@@ -14,7 +14,6 @@ k + 1, named in `coopmerge.ACTION_NAMES` (hard brake, jerk -1, -0.5, keep, +0.5,
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -25,7 +24,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from coopmerge._config import scenario_json
-from coopmerge._coopmerge import N_ACTIONS, OBS_DIM, VecEnvCore
+from coopmerge._coopmerge import N_ACTIONS, VecEnvCore
 
 __all__ = ["MergeEnv", "MergeVectorEnv", "observation_space"]
 
@@ -54,17 +53,12 @@ def observation_space(core: VecEnvCore) -> spaces.Box:
     - neighbour speeds / 15 m/s: absent -0.2; a C-IDM driver never exceeds the larger of its
       desired speed and its initial speed (mean + 10 standard deviations);
     - cooperation slots (true levels, beliefs or 0): [0, 1].
+
+    The bounds are Rust's (`ObsBounds`), the ones `coopmerge soak` checks every step against.
     """
-    ego_v = math.sqrt(core.ego_initial_speed**2 + 2 * 3.5 * 100.0) + 3.5 * 0.5
-    car_v = core.max_car_speed
-    low = np.empty(OBS_DIM, dtype=np.float32)
-    high = np.empty(OBS_DIM, dtype=np.float32)
-    low[:3] = (-0.5, 0.0, -0.875)
-    high[:3] = (0.5, ego_v / 15.0, 1.0)
-    for r in range(4):
-        b = 3 + 3 * r
-        low[b : b + 3] = (-2.0, -0.2, 0.0)
-        high[b : b + 3] = (2.0, max(car_v / 15.0, 0.0) + 0.01, 1.0)
+    low, high = core.obs_bounds
+    low = np.asarray(low, dtype=np.float32)
+    high = np.asarray(high, dtype=np.float32)
     return spaces.Box(low=low, high=high, dtype=np.float32)
 
 

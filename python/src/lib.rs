@@ -12,17 +12,16 @@
 #![cfg(feature = "python")]
 
 use coopmerge::experiment::ablation::{self, AblationConfig};
+use coopmerge::experiment::env_args::EnvArgs;
 use coopmerge::experiment::error::ExperimentError;
 use coopmerge::experiment::evaluate::{evaluate as evaluate_policy, EvalRequest};
 use coopmerge::experiment::observer::{Observer, Silent, Task};
 use coopmerge::experiment::overrides::Sources;
-use coopmerge::experiment::policy::ObsMode;
 use coopmerge::experiment::reproduce::{reproduce as reproduce_paper, ReproduceConfig};
 use coopmerge::experiment::train::{self, RunConfig};
 use coopmerge::model::action::N_ACTIONS;
-use coopmerge::model::config::{BeliefMode, ConfigError, ScenarioConfig, Traffic};
+use coopmerge::model::config::{ConfigError, ScenarioConfig};
 use coopmerge::model::observation::{OBS_DIM, OBS_NAMES};
-use coopmerge::par::Par;
 use coopmerge::rng::{stream_seed, Domain};
 use coopmerge::vecenv::{Autoreset, Engine, EnvError, StepBatch, VecEnv};
 use numpy::ndarray::Array3;
@@ -70,41 +69,24 @@ fn env_error(e: EnvError) -> PyErr {
     }
 }
 
-/// A kebab-case enum value by its serde name; the error lists the allowed names.
-fn enum_of<T: serde::de::DeserializeOwned>(what: &str, name: &str) -> PyResult<T> {
-    serde_json::from_value(serde_json::Value::String(name.to_string()))
-        .map_err(|e| PyValueError::new_err(format!("{what}={name:?}: {e}")))
-}
-
 // ---------------------------------------------------------------------------------------------
 // The scenario of an env
 
-/// The scenario config: the spec's defaults, then `config` (a JSON object of the scenario's
-/// keys, unknown keys refused by name), then `traffic`, `belief` and `obs` as the CLI applies
-/// `--traffic`, `--belief` and `--obs`.
+/// The scenario config of the Python arguments (`coopmerge::experiment::env_args`).
 fn resolve_scenario(
     config_json: Option<&str>,
     traffic: Option<&str>,
     belief: Option<&str>,
     obs: Option<&str>,
 ) -> PyResult<ScenarioConfig> {
-    let mut cfg = match config_json {
-        Some(j) => serde_json::from_str::<ScenarioConfig>(j)
-            .map_err(|e| PyValueError::new_err(format!("scenario config: {e}")))?,
-        None => ScenarioConfig::default(),
+    let args = EnvArgs {
+        config_json,
+        traffic,
+        belief,
+        obs,
+        ..EnvArgs::default()
     };
-    if let Some(t) = traffic {
-        cfg.set_traffic(enum_of::<Traffic>("traffic", t)?);
-    }
-    if let Some(b) = belief {
-        cfg.belief = Some(enum_of::<BeliefMode>("belief", b)?.config());
-    }
-    if let Some(o) = obs {
-        enum_of::<ObsMode>("obs", o)?.apply(&mut cfg);
-    }
-    cfg.validate()
-        .map_err(|e| PyValueError::new_err(e.to_string()))?;
-    Ok(cfg)
+    args.scenario().map_err(experiment_error)
 }
 
 /// The resolved scenario config as TOML (what `coopmerge --config` reads), for inspection.
@@ -213,17 +195,18 @@ impl VecEnvCore {
         autoreset: &str,
         threads: usize,
     ) -> PyResult<Self> {
-        if num_envs == 0 {
-            return Err(PyValueError::new_err("num_envs must be at least 1"));
+        let (env, engine) = EnvArgs {
+            num_envs,
+            config_json,
+            traffic,
+            belief,
+            obs,
+            engine,
+            autoreset,
+            threads,
         }
-        if threads == 0 {
-            return Err(PyValueError::new_err("threads must be at least 1"));
-        }
-        let cfg = resolve_scenario(config_json, traffic, belief, obs)?;
-        let engine: Engine = enum_of("engine", engine)?;
-        let autoreset: Autoreset = enum_of("autoreset", autoreset)?;
-        let env = VecEnv::new(cfg, num_envs, engine, autoreset, Par::threads(threads))
-            .map_err(env_error)?;
+        .build()
+        .map_err(experiment_error)?;
         Ok(VecEnvCore {
             env,
             out: StepBatch::new(num_envs),
@@ -276,15 +259,12 @@ impl VecEnvCore {
     fn env_steps(&self) -> u64 {
         self.env.env_steps()
     }
-    /// The fastest a main-lane car can go under this config, m/s, for the observation bounds
-    /// (`coopmerge/env.py`): a C-IDM driver never exceeds the larger of its desired speed and
-    /// its initial speed (taken at mean + 10 standard deviations).
+    /// The box that holds every observation of this config, (low, high) per slot
+    /// (`coopmerge::model::observation::ObsBounds`, which the soak checks at every step).
     #[getter]
-    fn max_car_speed(&self) -> f64 {
-        let c = self.env.config();
-        c.desired_speed
-            .max()
-            .max(c.initial_speed_mean + 10.0 * c.initial_speed_std)
+    fn obs_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        let b = coopmerge::model::observation::ObsBounds::of(self.env.config());
+        (b.low.to_vec(), b.high.to_vec())
     }
     #[getter]
     fn ego_initial_speed(&self) -> f64 {

@@ -229,8 +229,9 @@ fn train(b: TrainBenchArgs) -> Result<()> {
 
 fn env(b: EnvBench) -> Result<()> {
     anyhow::ensure!(
-        b.envs > 0 && b.steps > 0 && b.threads > 0,
-        "--envs, --steps and --threads must be at least 1"
+        b.envs > 0 && b.steps > 0 && coopmerge::par::threads_ok(b.threads),
+        "--envs and --steps must be at least 1, --threads in 1..={}",
+        coopmerge::par::MAX_THREADS
     );
     let cfg = b.scenario.resolve()?;
     let mut env = VecEnv::new(
@@ -317,8 +318,9 @@ fn mcts(b: MctsBench) -> Result<()> {
     use coopmerge_algos::mcts::{Dpw, DpwConfig};
     use rayon::prelude::*;
     anyhow::ensure!(
-        b.decisions > 0 && b.threads > 0,
-        "--decisions and --threads must be at least 1"
+        b.decisions > 0 && coopmerge::par::threads_ok(b.threads),
+        "--decisions must be at least 1, --threads in 1..={}",
+        coopmerge::par::MAX_THREADS
     );
     let cfg = b.scenario.resolve()?;
     let per_thread = b.decisions.div_ceil(b.threads);

@@ -1,5 +1,5 @@
 //! Command-line interface (clap): `rollout`, `eval`, `bench`, `train`, `reproduce`, `render`,
-//! `ablation`. It parses arguments, shows progress and prints; the work is the library's
+//! `ablation`, `soak`. It parses arguments, shows progress and prints; the work is the library's
 //! (`coopmerge::experiment` for training, evaluation, the reproduction and the ablation).
 
 mod ablation;
@@ -9,6 +9,7 @@ mod progress;
 mod render;
 mod reproduce;
 mod rollout;
+mod soak;
 mod train;
 
 use anyhow::Result;
@@ -46,6 +47,9 @@ enum Command {
     Render(render::RenderArgs),
     /// Train and evaluate a grid of (algorithm x observation x seed) runs; a table per cell
     Ablation(ablation::AblationArgs),
+    /// Step the batch engine for billions of env steps in every configuration, checking every
+    /// invariant after every step and the scalar engine's agreement on a sample
+    Soak(soak::SoakArgs),
 }
 
 /// A flag whose values are a library enum's serde names (`dense`, `mixed`, ...): the library's
@@ -124,5 +128,6 @@ pub fn run() -> Result<()> {
         Command::Reproduce(a) => reproduce::run(a),
         Command::Render(a) => render::run(a),
         Command::Ablation(a) => ablation::run(a),
+        Command::Soak(a) => soak::run(a),
     }
 }

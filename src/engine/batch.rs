@@ -160,6 +160,11 @@ impl Chunk {
         &self.car_v
     }
 
+    /// Acceleration each slot's car applied in the last step, m/s².
+    pub fn car_a(&self) -> &[F; MAX_CARS] {
+        &self.car_a
+    }
+
     /// Cooperation level of each slot's car.
     pub fn cooperation(&self) -> &[F; MAX_CARS] {
         &self.cooperation

@@ -23,6 +23,9 @@ pub enum ExperimentError {
     Scenario(#[from] crate::model::config::ConfigError),
     #[error(transparent)]
     Env(#[from] crate::vecenv::EnvError),
+    /// A broken invariant of the env found by the soak.
+    #[error("invariant broken: {0}")]
+    Violation(#[from] crate::vecenv::audit::Violation),
     #[error(transparent)]
     Checkpoint(#[from] coopmerge_algos::checkpoint::CheckpointError),
     #[error(transparent)]

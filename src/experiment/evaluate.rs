@@ -61,7 +61,12 @@ pub fn evaluate(
     obs: &dyn Observer,
 ) -> Result<EvalReport> {
     ensure!(req.episodes > 0, "--episodes must be at least 1");
-    ensure!(req.threads > 0, "--threads must be at least 1");
+    ensure!(
+        crate::par::threads_ok(req.threads),
+        "--threads must be in 1..={}, got {}",
+        crate::par::MAX_THREADS,
+        req.threads
+    );
     let mut cfg = scenario.clone();
     req.obs.apply(&mut cfg);
     cfg.validate()?;

@@ -5,13 +5,15 @@
 //!
 //! - [`eval`]: episodes of any policy (baselines, Q-networks, planners) with the paper's
 //!   metrics (spec 11.4); [`learn`]: the merge env behind the learners' `VecEnv` trait;
-//! - [`overrides`]: config files and `--set key=value` edits of one TOML tree;
+//! - [`overrides`]: config files and `--set key=value` edits of one TOML tree; [`env_args`]: an
+//!   env named by strings and counts, as the Python constructor names it;
 //! - [`policy`]: observation modes, Q-network files and policies by name;
 //! - [`evaluate`]: one policy on seeded episodes with the paper's metrics (spec 11.4);
 //! - [`train`]: a training run directory, with checkpoints, resume and the curriculum (spec 8.3, 9);
 //! - [`paper`]: the paper's table: its policies, labels and published values (spec 11.1);
 //! - [`reproduce`]: the paper's experiment (spec 11) with its table and figures;
 //! - [`ablation`]: a grid of (algorithm x observation x seed) runs;
+//! - [`soak`]: the batch engine stepped for billions of env steps with every invariant checked;
 //! - [`figures`] (feature `figures`): the paper's figures and top-down renders.
 //!
 //! Every file is written atomically, and every stage that finished is kept: rerunning a call on
@@ -32,6 +34,7 @@
 //! ```
 
 pub mod ablation;
+pub mod env_args;
 pub mod error;
 pub mod eval;
 pub mod evaluate;
@@ -45,6 +48,7 @@ pub mod policy;
 #[cfg(feature = "figures")]
 pub mod render;
 pub mod reproduce;
+pub mod soak;
 pub mod train;
 
 pub use error::{Context, ExperimentError, Result};

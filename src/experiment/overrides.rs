@@ -36,8 +36,12 @@ pub fn set_key(root: &mut toml::Value, key: &str, raw: &str) -> Result<()> {
 pub fn merge_file(tree: &mut toml::Value, path: &Path) -> Result<()> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let file: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    merge_text(tree, &text, &path.display().to_string())
+}
+
+/// Merge TOML `text` (from `origin`, for errors) over `tree`.
+pub fn merge_text(tree: &mut toml::Value, text: &str, origin: &str) -> Result<()> {
+    let file: toml::Table = toml::from_str(text).with_context(|| format!("parsing {origin}"))?;
     merge(tree, toml::Value::Table(file));
     Ok(())
 }

@@ -221,7 +221,12 @@ impl ReproduceConfig {
             r.eval_episodes >= 1,
             "reproduce.eval_episodes must be at least 1"
         );
-        ensure!(r.threads >= 1, "reproduce.threads must be at least 1");
+        ensure!(
+            crate::par::threads_ok(r.threads),
+            "reproduce.threads must be in 1..={}, got {}",
+            crate::par::MAX_THREADS,
+            r.threads
+        );
         ensure!(
             self.quick.steps >= 1 && self.quick.eval_episodes >= 1,
             "quick.steps and quick.eval_episodes must be at least 1"

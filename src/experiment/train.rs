@@ -189,9 +189,12 @@ impl RunConfig {
         self.scenario.validate()?;
         let t = &self.train;
         ensure!(t.steps > 0, "train.steps must be at least 1");
+        ensure!(envs > 0, "train.envs must be at least 1");
         ensure!(
-            envs > 0 && t.threads > 0,
-            "train.envs and train.threads must be at least 1"
+            crate::par::threads_ok(t.threads),
+            "train.threads must be in 1..={}, got {}",
+            crate::par::MAX_THREADS,
+            t.threads
         );
         if matches!(t.algo, Algo::Pqn | Algo::Rpqn) {
             if t.algo == Algo::Rpqn {
@@ -252,6 +255,95 @@ impl RunConfig {
             }
         }
         Ok(())
+    }
+
+    /// The memory the run takes once its learner and envs exist (finished, so `train.envs` is
+    /// set): the envs, the replay buffer (with a second copy while a checkpoint that keeps it
+    /// is written) or the rollout, and the networks with their gradients and optimiser moments.
+    /// `train_run` refuses a run that does not fit the machine before allocating any of it.
+    pub fn memory_estimate(&self) -> crate::mem::Estimate {
+        use crate::mem::product;
+        use crate::model::observation::OBS_DIM;
+        let t = &self.train;
+        let envs = t.envs.unwrap_or(t.algo.default_envs());
+        let mut e = crate::vecenv::VecEnv::memory_estimate(
+            &self.scenario,
+            envs,
+            crate::vecenv::Engine::Batch,
+        );
+        let obs = OBS_DIM as u64;
+        // obs and next obs as f32, the action, reward and terminated flag
+        let transition = 2 * obs * 4 + 6;
+        let layers = |sizes: &[usize]| -> u64 {
+            sizes.windows(2).fold(0u64, |n, w| {
+                n.saturating_add(product(&[w[0] as u64 + 1, w[1] as u64]))
+            })
+        };
+        // weights, target copy, gradient and Adam's two moments, f32
+        let nets = |params: u64| product(&[params, 5 * 4]);
+        match t.algo {
+            Algo::Dqn | Algo::Ddqn => {
+                let d = &self.dqn;
+                let per = if d.prioritized_replay { 8 + 16 } else { 0 };
+                let replay = product(&[d.buffer_size as u64, transition + per]);
+                e.add("replay", replay);
+                if t.checkpoint_replay {
+                    e.add("replay checkpoint", replay);
+                }
+                e.add("networks", nets(layers(&d.net.sizes)));
+            }
+            Algo::Drqn => {
+                let d = &self.drqn;
+                let h = d.net.hidden as u64;
+                let state = if d.start_state == coopmerge_algos::seqreplay::StartState::Stored {
+                    2 * h * 4
+                } else {
+                    0
+                };
+                let replay = product(&[d.buffer_size as u64, transition + state]);
+                e.add("replay", replay);
+                if t.checkpoint_replay {
+                    e.add("replay checkpoint", replay);
+                }
+                let lstm = product(&[4 * h, obs + h + 1]);
+                let mut head = vec![h as usize];
+                head.extend(&d.net.dense);
+                head.push(d.net.outputs);
+                e.add("networks", nets(lstm.saturating_add(layers(&head))));
+                // the unrolled batch: gates and states of every step of every sequence
+                let steps = product(&[d.batch_size as u64, (d.trace_length + d.burn_in) as u64]);
+                e.add("unroll", product(&[steps, 8 * h * 4]));
+            }
+            Algo::Pqn | Algo::Rpqn => {
+                let p = &self.pqn;
+                let cells = product(&[envs as u64, p.num_steps as u64]);
+                // obs, action, reward, flags, max Q, truncation value and target per cell
+                e.add("rollout", product(&[cells, obs * 4 + 19]));
+                let mut sizes = vec![OBS_DIM];
+                if t.algo == Algo::Rpqn {
+                    let h = p.lstm_hidden as u64;
+                    e.add("networks", nets(product(&[4 * h, obs + h + 1])));
+                    e.add("unroll", product(&[cells, 8 * h * 4]));
+                    sizes = vec![p.lstm_hidden];
+                    sizes.extend(&p.lstm_dense);
+                } else {
+                    sizes.extend(&p.hidden);
+                }
+                sizes.push(crate::model::action::N_ACTIONS);
+                e.add("head", nets(layers(&sizes)));
+            }
+        }
+        e
+    }
+
+    /// `memory_estimate` against the machine's available memory: `Err` names the estimate.
+    pub fn check_memory(&self, available: Option<u64>) -> Result<()> {
+        self.memory_estimate().check(available).map_err(|m| {
+            ExperimentError::Invalid(format!(
+                "this {} run {m}; lower train.envs, the replay's buffer_size or the rollout's num_steps",
+                self.train.algo.name()
+            ))
+        })
     }
 
     /// The config saved in run directory `dir`, checked.
@@ -447,6 +539,14 @@ struct LoopState {
     log_window: Vec<f32>,
     #[serde(default)]
     log_mark: Option<LogMark>,
+    /// the curriculum stage last applied (its car range, its exploration schedule): a resume
+    /// applies this one and lets the loop make the next transition, as the run without the stop
+    /// made it. (A checkpoint taken at a stage's first step holds the stage before; resumed as
+    /// the new stage, its transition, which clears the replay where `keep_replay = false`, was
+    /// skipped: found by the kill harness on `reproduce`, 2026-12-20. Older checkpoints lack it
+    /// and resume in the stage of their step, as they did.)
+    #[serde(default)]
+    stage: Option<usize>,
 }
 
 /// The env steps and outcome counts at the last metrics row.
@@ -560,6 +660,8 @@ pub fn train(
         dir.display(),
         dir.display()
     );
+    // Refused before the directory is made: a run too large leaves nothing to clean up.
+    cfg.check_memory(crate::mem::available_bytes())?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     write_atomic(&dir.join(CONFIG_FILE), toml::to_string(cfg)?.as_bytes())?;
     write_atomic(&dir.join("command.txt"), command.as_bytes())?;
@@ -597,6 +699,29 @@ pub fn resume(
     train_run(&cfg, dir, from_checkpoint, "train", obs)
 }
 
+/// Load checkpoint `ck` into `agent` and `env`, returning the loop's state.
+fn restore(ck: &Path, agent: &mut Agent, env: &mut MergeVecEnv) -> Result<LoopState> {
+    agent.load(ck)?;
+    env.load(ck)?;
+    let state: LoopState = coopmerge_algos::checkpoint::read_json(&ck.join("loop.json"))?;
+    Ok(state)
+}
+
+/// Load checkpoint directory `ck` of a run of `cfg` (finished) into a new learner and env, as
+/// `--resume` does before it trains on, and return the env steps it holds: `Ok` says the
+/// checkpoint is whole and fits the config. (The fuzz target `checkpoint` runs every mutated
+/// checkpoint through this.)
+pub fn load_checkpoint(cfg: &RunConfig, ck: &Path) -> Result<u64> {
+    let t = &cfg.train;
+    let envs = t.envs.unwrap_or(t.algo.default_envs());
+    cfg.check_memory(crate::mem::available_bytes())?;
+    let mut env = MergeVecEnv::new(cfg.scenario.clone(), envs, Par::Seq)?;
+    let mut agent = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
+    restore(ck, &mut agent, &mut env)?;
+    policy_from_safetensors(&agent.policy_bytes())?;
+    Ok(agent.env_steps())
+}
+
 /// Train (or, with `resume`, continue from the latest checkpoint in `dir`) the run `cfg`
 /// describes, writing the run directory; returns the report also written to `eval.json` (whose
 /// greedy evaluation is skipped when `train.final_eval_episodes` is 0). `label` names the task
@@ -610,6 +735,7 @@ pub fn train_run(
 ) -> Result<TrainReport> {
     let t = cfg.train.clone();
     let envs = t.envs.unwrap_or(t.algo.default_envs());
+    cfg.check_memory(crate::mem::available_bytes())?;
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), envs, Par::threads(t.threads))?;
     let mut agent = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
     let placement = agent.placement();
@@ -625,15 +751,14 @@ pub fn train_run(
         metrics: METRICS_HEADER.to_string(),
         log_window: Vec::new(),
         log_mark: None,
+        stage: None,
     };
     let learner_error = |e: coopmerge_algos::env::EnvError| ExperimentError::Other(e.to_string());
     let mut trainer = if resume {
         let latest = std::fs::read_to_string(dir.join("checkpoints/LATEST"))
             .context("--resume: no checkpoint in the run directory")?;
         let ck = dir.join("checkpoints").join(latest.trim());
-        agent.load(&ck)?;
-        env.load(&ck)?;
-        state = coopmerge_algos::checkpoint::read_json(&ck.join("loop.json"))?;
+        state = restore(&ck, &mut agent, &mut env)?;
         obs.note(&format!(
             "resuming {} at {} env steps",
             dir.display(),
@@ -668,7 +793,11 @@ pub fn train_run(
         agent.set_exploration_schedule(origin, span);
     };
     let mut stage = None;
-    if let Some(now) = stage_at(agent.env_steps()) {
+    let applied = match state.stage.take() {
+        Some(k) if resume => Some(k),
+        _ => stage_at(agent.env_steps()),
+    };
+    if let Some(now) = applied {
         for s in &t.curriculum[..=now] {
             env.set_car_range(s.min_cars, s.max_cars)?;
         }
@@ -751,6 +880,14 @@ pub fn train_run(
                 s.success_pct / 100.0,
                 s.avg_steps
             ));
+            // A NaN average would win the first comparison and lose every later one, keeping
+            // its weights as the "best" for good: it can only be a defect, so it stops the run.
+            ensure!(
+                s.avg_return.is_finite(),
+                "the evaluation at {} env steps gave a non-finite average return {}",
+                p.env_steps,
+                s.avg_return
+            );
             if state.best_return.is_none_or(|b| s.avg_return > b) {
                 state.best_return = Some(s.avg_return);
                 state.best_params = Some(agent.params());
@@ -790,6 +927,7 @@ pub fn train_run(
             state.progress = p.clone();
             state.log_window.clone_from(&window);
             state.log_mark = Some(mark_of(&last));
+            state.stage = stage;
             write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
             save_checkpoint(dir, &agent, &env, &state, t.checkpoint_replay)?;
         }
@@ -799,6 +937,7 @@ pub fn train_run(
     state.progress = trainer.progress.clone();
     state.log_window.clone_from(&window);
     state.log_mark = Some(mark_of(&last));
+    state.stage = stage;
     write_atomic(&dir.join("metrics.csv"), state.metrics.as_bytes())?;
     save_checkpoint(dir, &agent, &env, &state, t.checkpoint_replay)?;
     if let Some(best) = &state.best_params {

@@ -20,10 +20,11 @@ pub enum ConfigError {
         value: String,
         allowed: String,
     },
-    #[error("cannot read config file {path}: {source}")]
+    #[error("cannot read config file {path}: {cause}")]
     Io {
         path: String,
-        source: std::io::Error,
+        /// the I/O error, in the message (not a `source()`: the message is whole on its own)
+        cause: std::io::Error,
     },
     #[error("invalid config file {path}: {message}")]
     Parse { path: String, message: String },
@@ -297,9 +298,9 @@ impl ScenarioConfig {
 
     /// Load and validate a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }

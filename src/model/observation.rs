@@ -49,6 +49,49 @@ pub const OBS_NAMES: [&str; OBS_DIM] = [
     "merge_cooperation",
 ];
 
+/// A box that holds every observation a config can produce (the Gymnasium space's bounds), per
+/// normalised slot (spec 6.2):
+/// - ego distance to the merge point / 100 m: the ramp is 50 m, the main lane ends 50 m after
+///   the merge point: [-0.5, 0.5];
+/// - ego speed / 15 m/s: at most sqrt(v0² + 2 · 3.5 m/s² · 100 m) (the whole route at the
+///   largest acceleration) plus one step of it;
+/// - ego acceleration / -4 m/s²: the clamp [-4, 3.5] m/s² gives [-0.875, 1];
+/// - neighbour distances / 100 m: |d| <= 150 m on the 150 m road, absent -0.03: [-2, 2];
+/// - neighbour speeds / 15 m/s: absent -0.2; a C-IDM driver never exceeds the larger of its
+///   desired speed and its initial speed (taken at mean + 10 standard deviations), plus 0.01;
+/// - cooperation slots (true levels, beliefs or 0): [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObsBounds {
+    pub low: [f32; OBS_DIM],
+    pub high: [f32; OBS_DIM],
+}
+
+impl ObsBounds {
+    pub fn of(cfg: &crate::model::config::ScenarioConfig) -> Self {
+        use crate::model::action::EGO_MAX_ACCELERATION;
+        let v0 = cfg.ego_initial_speed;
+        let ego_v = (v0 * v0 + 2.0 * EGO_MAX_ACCELERATION * MAIN_LANE_LENGTH).sqrt()
+            + EGO_MAX_ACCELERATION * crate::model::scenario::DT;
+        let car_v = cfg
+            .desired_speed
+            .max()
+            .max(cfg.initial_speed_mean + 10.0 * cfg.initial_speed_std);
+        let (mut low, mut high) = ([0.0f32; OBS_DIM], [0.0f32; OBS_DIM]);
+        low[..3].copy_from_slice(&[-0.5, 0.0, -0.875]);
+        high[..3].copy_from_slice(&[0.5, (ego_v / MAIN_LANE_VMAX) as f32, 1.0]);
+        for r in 0..4 {
+            let b = 3 + 3 * r;
+            low[b..b + 3].copy_from_slice(&[-2.0, -0.2, 0.0]);
+            high[b..b + 3].copy_from_slice(&[
+                2.0,
+                ((car_v / MAIN_LANE_VMAX).max(0.0) + 0.01) as f32,
+                1.0,
+            ]);
+        }
+        ObsBounds { low, high }
+    }
+}
+
 /// Neighbour roles in layout order; role r occupies raw slots 3 + 3r .. 3 + 3r + 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {

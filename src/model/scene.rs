@@ -17,10 +17,11 @@ use std::path::Path;
 /// A scene file that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
-    #[error("cannot read scene file {path}: {source}")]
+    #[error("cannot read scene file {path}: {cause}")]
     Io {
         path: String,
-        source: std::io::Error,
+        /// the I/O error, in the message (not a `source()`: the message is whole on its own)
+        cause: std::io::Error,
     },
     #[error("invalid scene file {path}: {message}")]
     Parse { path: String, message: String },
@@ -97,9 +98,9 @@ impl SceneFile {
 
     /// Load and validate a scene file.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| SceneError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::from_json(&text, &path.display().to_string())
     }

@@ -15,6 +15,7 @@ use crate::rng::{stream, Domain, Rng};
 pub use schedule::ThreadTimes;
 use schedule::{run_pooled, Balance, MAX_RUNS};
 
+pub mod audit;
 mod schedule;
 
 /// What happens after an episode ends (Gymnasium's names).
@@ -59,6 +60,8 @@ pub enum EnvError {
         got: usize,
         n_envs: usize,
     },
+    #[error("{n_envs} envs: {message}")]
+    TooLarge { n_envs: usize, message: String },
     #[error(transparent)]
     Config(#[from] ConfigError),
 }
@@ -634,6 +637,9 @@ impl VecEnv {
         if n_envs == 0 {
             return Err(EnvError::NoEnvs);
         }
+        Self::memory_estimate(&cfg, n_envs, engine)
+            .check(crate::mem::available_bytes())
+            .map_err(|message| EnvError::TooLarge { n_envs, message })?;
         let book = |i: usize| Book::new(stream(0, i as u64, Domain::Scenario), &cfg);
         let state = match engine {
             Engine::Scalar => State::Scalar(
@@ -666,6 +672,29 @@ impl VecEnv {
             env_steps: 0,
             thread_times: ThreadTimes::default(),
         })
+    }
+
+    /// The memory `n_envs` envs of `cfg` take (their state, books, beliefs and one `StepBatch`
+    /// of columns), which `new` checks against the machine's available memory first.
+    pub fn memory_estimate(
+        cfg: &ScenarioConfig,
+        n_envs: usize,
+        engine: Engine,
+    ) -> crate::mem::Estimate {
+        use crate::mem::product;
+        let state = match engine {
+            Engine::Scalar => std::mem::size_of::<ScalarSlot>(),
+            Engine::Batch => std::mem::size_of::<BatchChunk>().div_ceil(LANES),
+        } as u64;
+        // The grid filter's levels and weights on the heap (the binary filter's live inline).
+        let belief = cfg.belief.as_ref().map_or(0, |b| match b.filter {
+            crate::model::config::FilterKind::Grid => ((MAX_CARS + 1) * b.grid_points * 8) as u64,
+            crate::model::config::FilterKind::Binary => 0,
+        });
+        let columns = ((2 * OBS_DIM + 3) * 4 + 8) as u64;
+        let mut e = crate::mem::Estimate::default();
+        e.add("envs", product(&[n_envs as u64, state + belief + columns]));
+        e
     }
 
     pub fn n_envs(&self) -> usize {
