@@ -80,6 +80,48 @@ fn kill_and_resume(
 }
 
 /// Kills per test: 4, or `COOPMERGE_KILLS`.
+/// A command that resumes itself when run again on its directory (`ablation`, `reproduce`):
+/// run straight through into `tmp/straight`, then killed and rerun in fresh directories until
+/// `kills()` kills landed, each finished directory checked against the straight one by
+/// `verify(killed, straight)`.
+fn rerun_resumes_after_random_kills(
+    tmp: &Path,
+    args: &dyn Fn(&Path) -> Vec<String>,
+    seed: u64,
+    verify: &dyn Fn(&Path, &Path),
+    what: &str,
+) {
+    let straight = tmp.join("straight");
+    let t = Instant::now();
+    ok(&args(&straight)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let run_time = t.elapsed();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+    let (landed, runs) = kill_and_resume(
+        args,
+        args, // the same command resumes
+        &|_| false,
+        &|k| tmp.join(format!("killed-{k}")),
+        &|killed| verify(killed, &straight),
+        kills(),
+        run_time.mul_f64(0.6),
+        &mut rng,
+    );
+    eprintln!("{what}: {landed} kills landed in {runs} runs, each resumed to the same table");
+}
+
+/// The policies of every run under `sub` of `a` and `b` are the same bytes.
+fn same_policies(a: &Path, b: &Path, sub: &str) {
+    for run in std::fs::read_dir(b.join(sub)).unwrap() {
+        let name = run.unwrap().file_name();
+        let policy =
+            |d: &Path| std::fs::read(d.join(sub).join(&name).join("policy.safetensors")).unwrap();
+        assert_eq!(policy(a), policy(b), "{name:?}");
+    }
+}
+
 fn kills() -> usize {
     std::env::var("COOPMERGE_KILLS")
         .ok()
@@ -205,40 +247,14 @@ train_start = 500
             out.to_str().unwrap(),
         ])
     };
-    let straight = tmp.path().join("straight");
-    let t = Instant::now();
-    ok(&args(&straight)
-        .iter()
-        .map(String::as_str)
-        .collect::<Vec<_>>());
-    let run_time = t.elapsed();
-    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3);
-    let verify = |killed: &Path| {
+    let verify = |killed: &Path, straight: &Path| {
         assert_eq!(
             std::fs::read(killed.join("ablation.csv")).unwrap(),
             std::fs::read(straight.join("ablation.csv")).unwrap()
         );
-        for run in std::fs::read_dir(straight.join("runs")).unwrap() {
-            let name = run.unwrap().file_name();
-            assert_eq!(
-                std::fs::read(killed.join("runs").join(&name).join("policy.safetensors")).unwrap(),
-                std::fs::read(straight.join("runs").join(&name).join("policy.safetensors"))
-                    .unwrap(),
-                "{name:?}"
-            );
-        }
+        same_policies(killed, straight, "runs");
     };
-    let (landed, runs) = kill_and_resume(
-        &|d| args(d),
-        &|d| args(d), // the same command resumes an ablation
-        &|_| false,
-        &|k| tmp.path().join(format!("killed-{k}")),
-        &verify,
-        kills(),
-        run_time.mul_f64(0.6),
-        &mut rng,
-    );
-    eprintln!("ablation: {landed} kills landed in {runs} runs, each resumed to the same table");
+    rerun_resumes_after_random_kills(tmp.path(), &args, 3, &verify, "ablation");
 }
 
 #[test]
@@ -266,38 +282,14 @@ fn a_reproduction_killed_at_random_moments_resumes_to_the_same_table() {
             out.to_str().unwrap(),
         ])
     };
-    let straight = tmp.path().join("straight");
-    let t = Instant::now();
-    ok(&args(&straight)
-        .iter()
-        .map(String::as_str)
-        .collect::<Vec<_>>());
-    let run_time = t.elapsed();
-    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(4);
-    let verify = |killed: &Path| {
+    let verify = |killed: &Path, straight: &Path| {
         assert_eq!(
             metrics_without_wall_times(&killed.join("results.csv")),
             metrics_without_wall_times(&straight.join("results.csv"))
         );
-        for run in std::fs::read_dir(straight.join("train")).unwrap() {
-            let name = run.unwrap().file_name();
-            let policy = |d: &Path| {
-                std::fs::read(d.join("train").join(&name).join("policy.safetensors")).unwrap()
-            };
-            assert_eq!(policy(killed), policy(&straight), "{name:?}");
-        }
+        same_policies(killed, straight, "train");
     };
-    let (landed, runs) = kill_and_resume(
-        &|d| args(d),
-        &|d| args(d), // the same command resumes a reproduction
-        &|_| false,
-        &|k| tmp.path().join(format!("killed-{k}")),
-        &verify,
-        kills(),
-        run_time.mul_f64(0.6),
-        &mut rng,
-    );
-    eprintln!("reproduce: {landed} kills landed in {runs} runs, each resumed to the same table");
+    rerun_resumes_after_random_kills(tmp.path(), &args, 4, &verify, "reproduce");
 }
 
 #[test]
