@@ -79,6 +79,20 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     );
     // spec 11.1, verbatim
     assert_eq!(rows[0]["paper_avg_steps"], 58.57);
+    // The fit to the paper covers its 21 numbers, planners and learned policies apart.
+    let fit = &json["fit"];
+    assert_eq!(fit["total"]["terms"], 21);
+    assert_eq!(
+        (
+            fit["planners"]["terms"].clone(),
+            fit["learned"]["terms"].clone()
+        ),
+        (12.into(), 9.into())
+    );
+    assert!(json["setting"]
+        .as_str()
+        .unwrap()
+        .contains("N(5, 1) m/s (preset `paper`)"));
     assert_eq!(rows[6]["paper_timeout_pct"], 3.7);
     for r in rows {
         assert_eq!(r["episodes"], 6);

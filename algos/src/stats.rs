@@ -43,19 +43,33 @@ pub struct MeanInterval {
     pub n: usize,
 }
 
-/// Two-sided 95 % Student-t quantile for `dof` degrees of freedom (exact table up to 30,
-/// then the normal quantile with a first-order correction).
+/// Two-sided 95 % Student-t quantile for `dof` degrees of freedom, exact (statrs' inverse CDF;
+/// it replaced a 3-decimal table with an approximate tail, 2.0365 against 2.0395 at 31).
 pub fn t95(dof: usize) -> f64 {
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match dof {
-        0 => f64::INFINITY,
-        d if d <= 30 => TABLE[d - 1],
-        d => Z95 + (Z95.powi(3) + Z95) / (4.0 * d as f64),
+    t_quantile(0.975, dof)
+}
+
+/// The `p` quantile of Student's t with `dof` degrees of freedom (infinite for 0).
+pub fn t_quantile(p: f64, dof: usize) -> f64 {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    if dof == 0 {
+        return f64::INFINITY;
     }
+    StudentsT::new(0.0, 1.0, dof as f64)
+        .expect("a positive number of degrees of freedom")
+        .inverse_cdf(p)
+}
+
+/// Upper tail P(X >= `x`) of the chi-squared distribution with `dof` degrees of freedom: the
+/// p-value of a sum of `dof` squared independent z-scores.
+pub fn chi_squared_sf(x: f64, dof: usize) -> f64 {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    if dof == 0 || x.is_nan() {
+        return f64::NAN;
+    }
+    ChiSquared::new(dof as f64)
+        .expect("a positive number of degrees of freedom")
+        .sf(x.max(0.0))
 }
 
 /// Mean with a 95 % Student-t interval. An empty sample gives NaN mean and an infinite width;
@@ -114,8 +128,36 @@ mod tests {
         let m = mean_interval(&[1.0, 2.0, 3.0, 4.0]);
         assert_eq!(m.mean, 2.5);
         assert!((m.std - 1.290_994_448_7).abs() < 1e-9);
-        assert!((m.half_width - 3.182 * m.std / 2.0).abs() < 1e-12);
+        assert!((m.half_width - 3.182_446_305_3 * m.std / 2.0).abs() < 1e-9);
         assert!(mean_interval(&[]).mean.is_nan());
         assert!(mean_interval(&[7.0]).half_width.is_infinite());
+    }
+
+    #[test]
+    fn t_quantiles_are_exact() {
+        // R: qt(0.975, c(1, 2, 30, 31, 1000))
+        for (dof, q) in [
+            (1, 12.706_204_736_2),
+            (2, 4.302_652_729_7),
+            (30, 2.042_272_456_3),
+            (31, 2.039_513_446_0),
+            (1000, 1.962_339_081_4),
+        ] {
+            assert!(
+                (t95(dof) - q).abs() < 1e-8,
+                "dof {dof}: {} against {q}",
+                t95(dof)
+            );
+        }
+        assert!(t95(0).is_infinite());
+    }
+
+    #[test]
+    fn chi_squared_tail_of_known_values() {
+        // R: pchisq(c(3.841459, 32.67057, 0), c(1, 21, 5), lower.tail = FALSE)
+        assert!((chi_squared_sf(3.841_459, 1) - 0.05).abs() < 1e-7);
+        assert!((chi_squared_sf(32.670_57, 21) - 0.05).abs() < 1e-6);
+        assert_eq!(chi_squared_sf(0.0, 5), 1.0);
+        assert!(chi_squared_sf(1.0, 0).is_nan());
     }
 }

@@ -15,6 +15,7 @@ mod train;
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use coopmerge::experiment::policy::ObsMode;
+use coopmerge::experiment::preset::Preset;
 use coopmerge::model::config::{ScenarioConfig, Traffic};
 use serde::de::{value::StrDeserializer, DeserializeOwned};
 use std::path::PathBuf;
@@ -73,6 +74,11 @@ pub struct ScenarioArgs {
     /// scenario config file (TOML; unknown keys are rejected); defaults are the spec's values
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// scenario preset: paper (main-lane start speeds N(5, 1) m/s, the reference code's) or
+    /// paper-v15 (N(15, 1), those its pretrained networks were trained with); applied after
+    /// --config, before --set (docs/scenario.md)
+    #[arg(long, value_parser = enum_arg::<Preset>, value_name = "paper|paper-v15")]
+    pub preset: Option<Preset>,
     /// main-lane traffic preset (sets min_cars and max_cars; overrides the config file)
     #[arg(long, value_parser = enum_arg::<Traffic>, value_name = "dense|mixed")]
     pub traffic: Option<Traffic>,
@@ -89,6 +95,9 @@ impl ScenarioArgs {
             Some(p) => ScenarioConfig::load(p)?,
             None => ScenarioConfig::default(),
         };
+        if let Some(p) = self.preset {
+            p.apply(&mut cfg);
+        }
         if let Some(t) = self.traffic {
             cfg.set_traffic(t);
         }

@@ -1,10 +1,12 @@
 //! `coopmerge reproduce`: the flags and the printing of the paper's experiment; the experiment
 //! itself is `coopmerge::experiment::reproduce`.
 
+use super::enum_arg;
 use super::progress::Console;
 use anyhow::Result;
 use clap::Args;
 use coopmerge::experiment::overrides::Sources;
+use coopmerge::experiment::preset::Preset;
 use coopmerge::experiment::reproduce::{reproduce, ReproduceConfig};
 use std::path::PathBuf;
 
@@ -20,6 +22,12 @@ pub struct ReproduceArgs {
     /// the reduced budget of the config's [quick] table (about a minute), for a first look
     #[arg(long)]
     quick: bool,
+    /// scenario preset: paper (main-lane start speeds N(5, 1) m/s, the reference code's) or
+    /// paper-v15 (N(15, 1), those its pretrained networks were trained with); applied after
+    /// --config, before --set (docs/scenario.md); the default is
+    /// the config's [scenario]
+    #[arg(long, value_parser = enum_arg::<Preset>, value_name = "paper|paper-v15")]
+    preset: Option<Preset>,
     /// experiment config (TOML; default: the embedded configs/paper.toml; unknown keys rejected)
     #[arg(long)]
     config: Option<PathBuf>,
@@ -40,9 +48,11 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         a.threads
             .map(|t| Ok(("reproduce.threads", int("--threads", t as u64)?))),
     ];
+    let mut values = a.preset.map(Preset::values).unwrap_or_default();
+    values.extend(flags.into_iter().flatten().collect::<Result<Vec<_>>>()?);
     let sources = Sources {
         file: a.config.as_deref(),
-        values: flags.into_iter().flatten().collect::<Result<_>>()?,
+        values,
         sets: &a.set,
     };
     let cfg = ReproduceConfig::resolve(&sources, a.quick)?;

@@ -6,6 +6,7 @@ use super::{enum_arg, ObsArg};
 use anyhow::Result;
 use clap::Args;
 use coopmerge::experiment::overrides::{value_of, Sources};
+use coopmerge::experiment::preset::Preset;
 use coopmerge::experiment::train::{self, Algo, RunConfig};
 use coopmerge_algos::backend::{BackendKind, DeviceKind};
 use std::path::PathBuf;
@@ -19,6 +20,11 @@ pub struct TrainArgs {
     algo: Option<Algo>,
     #[command(flatten)]
     obs: ObsArg,
+    /// scenario preset: paper (main-lane start speeds N(5, 1) m/s, the reference code's) or
+    /// paper-v15 (N(15, 1), those its pretrained networks were trained with); applied after
+    /// --config, before --set (docs/scenario.md)
+    #[arg(long, value_parser = enum_arg::<Preset>, value_name = "paper|paper-v15")]
+    preset: Option<Preset>,
     /// main-lane traffic preset
     #[arg(long, value_parser = enum_arg::<coopmerge::model::config::Traffic>, value_name = "dense|mixed")]
     traffic: Option<coopmerge::model::config::Traffic>,
@@ -57,7 +63,7 @@ pub struct TrainArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// continue the interrupted run in DIR from its latest checkpoint
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "out", "algo", "obs", "traffic", "belief", "seed", "steps", "envs"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "set", "out", "algo", "obs", "preset", "traffic", "belief", "seed", "steps", "envs"])]
     resume: Option<PathBuf>,
 }
 
@@ -87,9 +93,11 @@ impl TrainArgs {
             self.device
                 .map(|x| Ok(("drqn.backend.device", value_of(x)))),
         ];
+        let mut values = self.preset.map(Preset::values).unwrap_or_default();
+        values.extend(flags.into_iter().flatten().collect::<Result<Vec<_>>>()?);
         let sources = Sources {
             file: self.config.as_deref(),
-            values: flags.into_iter().flatten().collect::<Result<_>>()?,
+            values,
             sets: &self.set,
         };
         let mut cfg: RunConfig = sources.resolve(RunConfig::defaults_tree(), "run config")?;

@@ -40,11 +40,13 @@ pub mod eval;
 pub mod evaluate;
 #[cfg(feature = "figures")]
 pub mod figures;
+pub mod fit;
 pub mod learn;
 pub mod observer;
 pub mod overrides;
 pub mod paper;
 pub mod policy;
+pub mod preset;
 #[cfg(feature = "figures")]
 pub mod render;
 pub mod reproduce;

@@ -1,13 +1,18 @@
 //! The paper's table (spec 11.1): its seven policies in the order of its figure, their names,
 //! labels and published values, and what each one is: a learned policy and its observation, or
-//! an MCTS baseline and its driver assumption (spec 10.4).
+//! an MCTS baseline and its driver assumption (spec 10.4). Two more rows are the reference's
+//! own pretrained networks (`assets/reference/`, spec Appendix B), set beside the paper's RL and
+//! belief-RL rows.
 
 use super::error::{Context, Result};
+use super::fit::Group;
 use super::policy::ObsMode;
+use crate::model::config::BeliefMode;
 use crate::plan::Assumption;
 use serde::{Deserialize, Serialize};
 
-/// The seven policies of the paper's table, in the order of its figure.
+/// The seven policies of the paper's table, in the order of its figure, then the reference's
+/// two pretrained networks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum PolicyId {
     #[serde(rename = "mcts-fo")]
@@ -24,10 +29,23 @@ pub enum PolicyId {
     Rl,
     #[serde(rename = "belief-rl")]
     BeliefRl,
+    /// `assets/reference/policy_false.safetensors`, the reference's RL network (plain input)
+    #[serde(rename = "reference-rl")]
+    ReferenceRl,
+    /// `assets/reference/policy_true.safetensors`, the reference's belief network (its own
+    /// belief encoding, spec 7.5; most likely not the network behind the paper's row)
+    #[serde(rename = "reference-belief-rl")]
+    ReferenceBeliefRl,
 }
 
+/// The reference's RL network, embedded so that a binary outside the repository has it.
+const REFERENCE_RL: &[u8] = include_bytes!("../../assets/reference/policy_false.safetensors");
+/// The reference's belief network.
+const REFERENCE_BELIEF_RL: &[u8] = include_bytes!("../../assets/reference/policy_true.safetensors");
+
 impl PolicyId {
-    pub const ALL: [PolicyId; 7] = [
+    /// The paper's seven rows, the default of `reproduce.policies`.
+    pub const PAPER: [PolicyId; 7] = [
         PolicyId::MctsFo,
         PolicyId::MctsC0,
         PolicyId::MctsC1,
@@ -35,6 +53,19 @@ impl PolicyId {
         PolicyId::RlFo,
         PolicyId::Rl,
         PolicyId::BeliefRl,
+    ];
+
+    /// Every policy `reproduce` knows, in table order.
+    pub const ALL: [PolicyId; 9] = [
+        PolicyId::MctsFo,
+        PolicyId::MctsC0,
+        PolicyId::MctsC1,
+        PolicyId::MctsC05,
+        PolicyId::RlFo,
+        PolicyId::Rl,
+        PolicyId::BeliefRl,
+        PolicyId::ReferenceRl,
+        PolicyId::ReferenceBeliefRl,
     ];
 
     /// The config and file name.
@@ -47,6 +78,8 @@ impl PolicyId {
             PolicyId::RlFo => "rl-fo",
             PolicyId::Rl => "rl",
             PolicyId::BeliefRl => "belief-rl",
+            PolicyId::ReferenceRl => "reference-rl",
+            PolicyId::ReferenceBeliefRl => "reference-belief-rl",
         }
     }
 
@@ -72,10 +105,13 @@ impl PolicyId {
             PolicyId::RlFo => "RL (FO)",
             PolicyId::Rl => "RL",
             PolicyId::BeliefRl => "Belief RL",
+            PolicyId::ReferenceRl => "RL (reference network)",
+            PolicyId::ReferenceBeliefRl => "Belief RL (reference network)",
         }
     }
 
-    /// The paper's (collisions %, steps, time-outs %): `scripts/results.csv`, spec 11.1.
+    /// The paper's (collisions %, steps, time-outs %): `scripts/results.csv`, spec 11.1. A
+    /// reference network is set beside the row of its kind.
     pub fn paper(self) -> [f64; 3] {
         match self {
             PolicyId::MctsFo => [0.0, 58.57, 12.6],
@@ -83,18 +119,38 @@ impl PolicyId {
             PolicyId::MctsC1 => [32.8, 44.817, 6.8],
             PolicyId::MctsC05 => [19.5, 71.833, 44.0],
             PolicyId::RlFo => [0.64, 49.7, 0.53],
-            PolicyId::Rl => [2.09, 46.95, 0.78],
-            PolicyId::BeliefRl => [0.6, 45.648, 3.7],
+            PolicyId::Rl | PolicyId::ReferenceRl => [2.09, 46.95, 0.78],
+            PolicyId::BeliefRl | PolicyId::ReferenceBeliefRl => [0.6, 45.648, 3.7],
         }
     }
 
-    /// The observation of a learned policy (None for a planner).
+    /// The observation of a policy trained by `reproduce` (None for a planner or a reference
+    /// network).
     pub fn learned(self) -> Option<ObsMode> {
         match self {
             PolicyId::RlFo => Some(ObsMode::Fo),
             PolicyId::Rl => Some(ObsMode::Plain),
             PolicyId::BeliefRl => Some(ObsMode::Belief),
             _ => None,
+        }
+    }
+
+    /// A reference network: its safetensors bytes and the belief encoding its input needs
+    /// (None: the plain observation).
+    pub fn reference(self) -> Option<(&'static [u8], Option<BeliefMode>)> {
+        match self {
+            PolicyId::ReferenceRl => Some((REFERENCE_RL, None)),
+            PolicyId::ReferenceBeliefRl => Some((REFERENCE_BELIEF_RL, Some(BeliefMode::Reference))),
+            _ => None,
+        }
+    }
+
+    /// The part of the table this row is in, for the fit's sums.
+    pub fn group(self) -> Group {
+        match self {
+            _ if self.learned().is_some() => Group::Learned,
+            _ if self.reference().is_some() => Group::Reference,
+            _ => Group::Planners,
         }
     }
 
@@ -121,11 +177,25 @@ mod tests {
     use super::*;
 
     #[test]
+    fn reference_networks_load_and_sit_beside_their_rows() {
+        for p in [PolicyId::ReferenceRl, PolicyId::ReferenceBeliefRl] {
+            let (bytes, _) = p.reference().unwrap();
+            crate::experiment::policy::policy_from_safetensors(bytes).unwrap();
+            assert_eq!(p.group(), Group::Reference);
+            assert!(p.learned().is_none() && p.assumption(false).is_none());
+        }
+        assert_eq!(PolicyId::ReferenceRl.paper(), PolicyId::Rl.paper());
+        assert_eq!(PolicyId::Rl.group(), Group::Learned);
+        assert_eq!(PolicyId::MctsC1.group(), Group::Planners);
+    }
+
+    #[test]
     fn policy_names_round_trip_and_unknown_names_are_refused() {
         for p in PolicyId::ALL {
             assert_eq!(PolicyId::parse(p.name()).unwrap(), p);
         }
         let err = PolicyId::parse("mcts-c2").unwrap_err().to_string();
         assert!(err.contains("mcts-c0.5"), "{err}");
+        assert!(err.contains("reference-rl"), "{err}");
     }
 }

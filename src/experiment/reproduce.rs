@@ -10,6 +10,7 @@
 //! so an interrupted `reproduce` resumes where it stopped (a training from its checkpoint).
 
 use super::error::{ensure, Context, ExperimentError, Result};
+use super::fit::{fit, Fit, RowSample};
 use super::observer::Observer;
 use super::overrides::Sources;
 pub use super::paper::PolicyId;
@@ -65,7 +66,10 @@ impl Default for Settings {
             eval_episodes: 1000,
             eval_seed: 2019,
             threads: 2,
-            policies: PolicyId::ALL.iter().map(|p| p.name().to_string()).collect(),
+            policies: PolicyId::PAPER
+                .iter()
+                .map(|p| p.name().to_string())
+                .collect(),
             figure_episode: 0,
             gif: true,
         }
@@ -264,11 +268,15 @@ impl ReproduceConfig {
         Ok(cfg)
     }
 
-    /// The evaluation scenario of policy `p` (its observation mode applied).
+    /// The evaluation scenario of policy `p` (its observation mode applied; a reference
+    /// network's belief encoding).
     pub fn eval_scenario(&self, p: PolicyId) -> ScenarioConfig {
         let mut cfg = self.scenario.clone();
         if let Some(obs) = p.learned() {
             obs.apply(&mut cfg);
+        }
+        if let Some((_, Some(belief))) = p.reference() {
+            cfg.belief = Some(belief.config());
         }
         cfg
     }
@@ -412,6 +420,10 @@ pub fn policy_of(
     if let Some(assumption) = p.assumption(cfg.mcts.assume_true_desired_speed) {
         return Ok(Policy::Planner(PlannerPolicy::new(assumption, cfg.dpw())?));
     }
+    if let Some((bytes, _)) = p.reference() {
+        return super::policy::policy_from_safetensors(bytes)
+            .with_context(|| format!("the embedded network of {}", p.name()));
+    }
     policy_from_file(&train_dir(out, p, k.unwrap_or(0)).join(POLICY_FILE))
 }
 
@@ -430,7 +442,7 @@ fn eval_stage(
     };
     // A wall-clock budget per decision makes a planner's result depend on the machine's speed
     // at the time: such a row is evaluated at every call, never kept as if it were reproducible.
-    let timed = p.learned().is_none() && cfg.mcts.budget_ms > 0;
+    let timed = p.assumption(false).is_some() && cfg.mcts.budget_ms > 0;
     if timed && path.exists() {
         obs.note(&format!(
             "{label}: mcts.budget_ms = {} is a wall-clock budget, not reproducible: evaluated again",
@@ -743,12 +755,39 @@ struct ResultsFile<'a> {
     command: &'a str,
     eval_episodes: usize,
     eval_seed: u64,
+    /// the table's fit to the paper's (`experiment::fit`)
+    fit: &'a Fit,
     machine: &'a str,
     rows: serde_json::Value,
     scenario: &'static str,
     seeds: usize,
+    /// the evaluation scenario's start speeds and IDM variant
+    setting: &'a str,
     stage_wall_s_this_invocation: BTreeMap<&'a str, f64>,
     train_steps: u64,
+}
+
+/// The fit of the stored evaluations to the paper's table.
+fn table_fit(cfg: &ReproduceConfig, out: &Path) -> Result<Fit> {
+    let mut stats: Vec<(PolicyId, Vec<Vec<EpisodeStats>>)> = Vec::new();
+    for p in cfg.policies()? {
+        let runs = cfg
+            .seed_indices(p)
+            .into_iter()
+            .map(|k| read_json::<EvalRecord>(&eval_path(out, p, k)).map(|r| r.stats()))
+            .collect::<Result<_>>()?;
+        stats.push((p, runs));
+    }
+    let samples: Vec<RowSample> = stats
+        .iter()
+        .map(|(p, runs)| RowSample {
+            policy: p.label(),
+            group: p.group(),
+            paper: p.paper(),
+            runs: runs.iter().map(Vec::as_slice).collect(),
+        })
+        .collect();
+    Ok(fit(&samples))
 }
 
 fn report_stage(
@@ -763,6 +802,8 @@ fn report_stage(
         .map(|p| row_of(cfg, out, p))
         .collect::<Result<_>>()?;
     let machine = super::machine_info();
+    let fit = table_fit(cfg, out)?;
+    let setting = super::preset::describe(&cfg.scenario);
     write_atomic(&out.join("results.csv"), csv(&rows).as_bytes())?;
     write_json(
         &out.join("results.json"),
@@ -770,17 +811,19 @@ fn report_stage(
             command,
             eval_episodes: cfg.reproduce.eval_episodes,
             eval_seed: cfg.reproduce.eval_seed,
+            fit: &fit,
             machine: &machine,
             rows: serde_json::to_value(&rows)?,
             scenario: crate::model::config::SCENARIO_ID,
             seeds: cfg.reproduce.seeds,
+            setting: &setting,
             stage_wall_s_this_invocation: timings.iter().map(|(k, v)| (k.as_str(), *v)).collect(),
             train_steps: cfg.train.steps,
         },
     )?;
     let figures_md = report_figures(cfg, out, &rows)?;
     let mut md = format!(
-        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy); {} training seed(s) of {} env steps per learned policy. 95 % intervals: {}.\n\nMachine: {}.\n\n",
+        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy), {setting}; {} training seed(s) of {} env steps per learned policy. 95 % intervals: {}.\n\nMachine: {}.\n\n",
         cfg.reproduce.eval_episodes,
         cfg.reproduce.eval_seed,
         cfg.reproduce.seeds,
@@ -794,6 +837,8 @@ fn report_stage(
     );
     md += &markdown_table(&rows);
     md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n\n";
+    md += &super::fit::markdown(&fit);
+    md += "\n";
     // Wall times as recorded when each stage ran (a resumed stage keeps its first timing).
     md += "| policy | training wall time (s, all seeds) | evaluation wall time (s) |\n|---|---|---|\n";
     for r in &rows {
