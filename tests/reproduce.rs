@@ -92,7 +92,7 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     assert!(json["setting"]
         .as_str()
         .unwrap()
-        .contains("N(5, 1) m/s (preset `paper`)"));
+        .contains("N(15, 1) m/s (preset `paper-v15`)"));
     assert_eq!(rows[6]["paper_timeout_pct"], 3.7);
     for r in rows {
         assert_eq!(r["episodes"], 6);

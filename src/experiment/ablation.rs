@@ -369,19 +369,150 @@ pub fn ablation(
     Ok(summary)
 }
 
-/// The report of the finished grid in `out`, recomputed from the runs' files: `ablation.csv`
-/// (one row per run: results only, the same bits wherever the runs were made),
-/// `ablation-timings.csv` (the runs' wall times) and `ablation.md` (mean and interval per cell).
+/// The metrics of a run the report summarises: (column, label, range given the config, digits).
+fn metrics(cfg: &AblationConfig) -> [(&'static str, &'static str, (f64, f64), usize); 4] {
+    let steps = (0.0, cfg.scenario.time_limit as f64);
+    let ret = (cfg.scenario.collision_reward, cfg.scenario.goal_reward);
+    [
+        ("collision_pct", "collisions %", (0.0, 100.0), 1),
+        ("avg_steps", "steps", steps, 2),
+        ("timeout_pct", "time-outs %", (0.0, 100.0), 1),
+        ("avg_return", "return", ret, 3),
+    ]
+}
+
+fn metric_of(e: &RunEval, column: &str) -> f64 {
+    match column {
+        "collision_pct" => e.collision_pct,
+        "avg_steps" => e.avg_steps,
+        "timeout_pct" => e.timeout_pct,
+        "avg_return" => e.avg_return,
+        _ => unreachable!("a metric of `metrics`"),
+    }
+}
+
+/// A cell's mean over seeds with its 95 % Student-t interval, clipped to the metric's range
+/// (the interval is the mean alone with one seed).
+fn cell_interval(values: &[f64], range: (f64, f64)) -> (f64, [f64; 2]) {
+    let m = mean_interval(values);
+    if m.half_width.is_finite() {
+        (
+            m.mean,
+            [
+                (m.mean - m.half_width).max(range.0),
+                (m.mean + m.half_width).min(range.1),
+            ],
+        )
+    } else {
+        (m.mean, [m.mean, m.mean])
+    }
+}
+
+/// Bootstrap resamples and permutation draws of each comparison (exact permutations below
+/// `EXACT_PERMUTATIONS` relabellings, which covers 10 seeds against 10).
+pub const COMPARISON_RESAMPLES: usize = 10_000;
+
+/// One comparison the grid is about: cell `a` against cell `b` (difference a - b).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Question {
+    /// "belief vs plain", "belief vs memory" or "FO vs belief"
+    pub kind: &'static str,
+    pub a: Cell,
+    pub b: Cell,
+}
+
+/// The comparisons among `cells` that the belief-versus-memory question asks, in this order:
+/// for each learner, belief against plain input; for each feed-forward learner with a
+/// recurrent twin (DQN and Double DQN: DRQN; PQN: recurrent PQN), its belief input against the
+/// twin's memory on plain input; and the FO input, the ceiling, against belief.
+pub fn questions(cells: &[Cell]) -> Vec<Question> {
+    let find = |algo, obs| {
+        cells
+            .iter()
+            .copied()
+            .find(|c| c.algo == algo && c.obs == obs)
+    };
+    let mut out = Vec::new();
+    let mut algos: Vec<Algo> = Vec::new();
+    for c in cells {
+        if !algos.contains(&c.algo) {
+            algos.push(c.algo);
+        }
+    }
+    let mut ask = |kind, a: Option<Cell>, b: Option<Cell>| {
+        if let (Some(a), Some(b)) = (a, b) {
+            out.push(Question { kind, a, b });
+        }
+    };
+    for &algo in &algos {
+        ask(
+            "belief vs plain",
+            find(algo, ObsMode::Belief),
+            find(algo, ObsMode::Plain),
+        );
+    }
+    for &algo in &algos {
+        let twin = match algo {
+            Algo::Dqn | Algo::Ddqn => Algo::Drqn,
+            Algo::Pqn => Algo::Rpqn,
+            Algo::Drqn | Algo::Rpqn => continue,
+        };
+        ask(
+            "belief vs memory",
+            find(algo, ObsMode::Belief),
+            find(twin, ObsMode::Plain),
+        );
+    }
+    for &algo in &algos {
+        ask(
+            "FO vs belief",
+            find(algo, ObsMode::Fo),
+            find(algo, ObsMode::Belief),
+        );
+    }
+    out
+}
+
+/// The report of the finished grid in `out`, recomputed from the runs' files:
+/// - `ablation.csv`: one row per run, results only (the same bits wherever the runs were made);
+/// - `ablation-timings.csv`: the runs' wall times;
+/// - `cells.csv`: each cell's mean and 95 % Student-t interval over seeds per metric;
+/// - `comparisons.csv`: for each of [`questions`] and each metric, the difference of the cells'
+///   means with a bootstrap 95 % interval and a permutation-test p-value over seeds;
+/// - `ablation.md`: both tables; `ablation-bars.png` / `.svg`: the cells with their intervals.
 pub fn report(cfg: &AblationConfig, out: &Path, command: &str) -> Result<AblationSummary> {
+    use super::csv_record;
     let g = &cfg.ablation;
-    let mut csv = String::from(
-        "cell,algo,obs,seed,collision_pct,avg_steps,timeout_pct,success_pct,avg_return\n",
+    let metrics = metrics(cfg);
+    let mut csv = csv_record([
+        "cell",
+        "algo",
+        "obs",
+        "seed",
+        "collision_pct",
+        "avg_steps",
+        "timeout_pct",
+        "success_pct",
+        "avg_return",
+    ]);
+    let mut timings = csv_record(["cell", "seed", "train_s", "eval_s"]);
+    let mut cells_csv = csv_record(
+        ["cell", "algo", "obs", "seeds"]
+            .into_iter()
+            .map(String::from)
+            .chain(metrics.iter().flat_map(|m| {
+                [
+                    m.0.to_string(),
+                    format!("{}_lo", m.0),
+                    format!("{}_hi", m.0),
+                ]
+            })),
     );
-    let mut timings = String::from("cell,seed,train_s,eval_s\n");
     let mut runs = Vec::new();
     let mut md = String::from(
         "| cell | collisions % | steps | time-outs % | return |\n|---|---|---|---|---|\n",
     );
+    let mut per_cell: Vec<(Cell, Vec<RunEval>)> = Vec::new();
     for cell in &g.cells {
         let evals: Vec<RunEval> = g
             .seeds
@@ -389,56 +520,118 @@ pub fn report(cfg: &AblationConfig, out: &Path, command: &str) -> Result<Ablatio
             .map(|&s| read_json(&run_dir(out, *cell, s).join(EVAL_FILE)))
             .collect::<Result<_>>()?;
         for e in &evals {
-            csv += &format!(
-                "{},{},{},{},{},{},{},{},{}\n",
-                e.cell,
-                cell.algo.name(),
-                cell.obs.name(),
-                e.seed,
-                e.collision_pct,
-                e.avg_steps,
-                e.timeout_pct,
-                e.success_pct,
-                e.avg_return,
-            );
-            timings += &format!("{},{},{:.1},{:.1}\n", e.cell, e.seed, e.train_s, e.eval_s);
+            csv += &csv_record([
+                e.cell.clone(),
+                cell.algo.name().to_string(),
+                cell.obs.name().to_string(),
+                e.seed.to_string(),
+                e.collision_pct.to_string(),
+                e.avg_steps.to_string(),
+                e.timeout_pct.to_string(),
+                e.success_pct.to_string(),
+                e.avg_return.to_string(),
+            ]);
+            timings += &csv_record([
+                e.cell.clone(),
+                e.seed.to_string(),
+                format!("{:.1}", e.train_s),
+                format!("{:.1}", e.eval_s),
+            ]);
         }
-        // Mean and 95 % Student-t interval over the seeds, clipped to the metric's range.
-        let cellf = |f: fn(&RunEval) -> f64, range: (f64, f64), digits: usize| {
-            let m = mean_interval(&evals.iter().map(f).collect::<Vec<_>>());
-            if m.half_width.is_finite() {
-                format!(
-                    "{:.digits$} [{:.digits$}, {:.digits$}]",
-                    m.mean,
-                    (m.mean - m.half_width).max(range.0),
-                    (m.mean + m.half_width).min(range.1)
-                )
+        let mut record = vec![
+            cell.name(),
+            cell.algo.name().to_string(),
+            cell.obs.name().to_string(),
+            evals.len().to_string(),
+        ];
+        let mut md_cells = Vec::new();
+        for &(column, _, range, digits) in &metrics {
+            let values: Vec<f64> = evals.iter().map(|e| metric_of(e, column)).collect();
+            let (mean, ci) = cell_interval(&values, range);
+            record.extend([mean.to_string(), ci[0].to_string(), ci[1].to_string()]);
+            md_cells.push(if evals.len() > 1 {
+                format!("{mean:.digits$} [{:.digits$}, {:.digits$}]", ci[0], ci[1])
             } else {
-                format!("{:.digits$}", m.mean)
-            }
-        };
-        let steps = (0.0, cfg.scenario.time_limit as f64);
-        let ret = (cfg.scenario.collision_reward, cfg.scenario.goal_reward);
-        md += &format!(
-            "| {} | {} | {} | {} | {} |\n",
-            cell.label(),
-            cellf(|e| e.collision_pct, (0.0, 100.0), 1),
-            cellf(|e| e.avg_steps, steps, 2),
-            cellf(|e| e.timeout_pct, (0.0, 100.0), 1),
-            cellf(|e| e.avg_return, ret, 3)
+                format!("{mean:.digits$}")
+            });
+        }
+        cells_csv += &csv_record(record);
+        md += &format!("| {} | {} |\n", cell.label(), md_cells.join(" | "));
+        per_cell.push((*cell, evals));
+    }
+    let evals_of = |c: Cell| {
+        &per_cell
+            .iter()
+            .find(|(x, _)| *x == c)
+            .expect("a cell of the grid")
+            .1
+    };
+    let mut comparisons = csv_record([
+        "question", "a", "b", "metric", "diff", "diff_lo", "diff_hi", "p_value", "exact",
+        "seeds_a", "seeds_b",
+    ]);
+    let qs = questions(&g.cells);
+    let mut md_q = String::new();
+    if !qs.is_empty() {
+        md_q += &format!(
+            "\n## The comparisons\n\nDifference of the means over seeds (a - b), with a percentile-bootstrap 95 % interval ({COMPARISON_RESAMPLES} resamples) and a two-sided permutation-test p-value (exact where the relabellings number at most {}).\n\n| question | a | b | collisions % | time-outs % | steps | return |\n|---|---|---|---|---|---|---|\n",
+            coopmerge_algos::stats::EXACT_PERMUTATIONS
         );
+    }
+    for (qi, q) in qs.iter().enumerate() {
+        let (ea, eb) = (evals_of(q.a), evals_of(q.b));
+        let mut md_cells = [String::new(), String::new(), String::new(), String::new()];
+        for (mi, &(column, _, _, digits)) in metrics.iter().enumerate() {
+            let va: Vec<f64> = ea.iter().map(|e| metric_of(e, column)).collect();
+            let vb: Vec<f64> = eb.iter().map(|e| metric_of(e, column)).collect();
+            // One seed per (question, metric), so that adding a question leaves the others'.
+            let seed = (qi as u64) << 8 | mi as u64;
+            let d = coopmerge_algos::stats::difference(&va, &vb, COMPARISON_RESAMPLES, seed);
+            comparisons += &csv_record([
+                q.kind.to_string(),
+                q.a.name(),
+                q.b.name(),
+                column.to_string(),
+                d.diff.to_string(),
+                d.ci95[0].to_string(),
+                d.ci95[1].to_string(),
+                d.p_value.to_string(),
+                d.exact.to_string(),
+                va.len().to_string(),
+                vb.len().to_string(),
+            ]);
+            // The Markdown table's order: collisions, time-outs, steps, return.
+            let slot = [0, 2, 1, 3][mi];
+            md_cells[slot] = format!(
+                "{:+.digits$} [{:+.digits$}, {:+.digits$}], p = {:.3}",
+                d.diff, d.ci95[0], d.ci95[1], d.p_value
+            );
+        }
+        md_q += &format!(
+            "| {} | {} | {} | {} |\n",
+            q.kind,
+            q.a.label(),
+            q.b.label(),
+            md_cells.join(" | ")
+        );
+    }
+    for (_, evals) in per_cell {
         runs.extend(evals);
     }
     let md = format!(
-        "# coopmerge ablation\n\n`{command}`\n\n{} seeds per cell ({:?}), {} env steps each, {} evaluation episodes (seed {}, the same states for every run). Mean and 95 % Student-t interval over seeds, clipped to each metric's range.\n\n{md}",
+        "# coopmerge ablation\n\n`{command}`\n\n{} seeds per cell ({:?}), {} env steps each, {} evaluation episodes (seed {}, the same states for every run), {}. Mean and 95 % Student-t interval over seeds, clipped to each metric's range.\n\n{md}{md_q}",
         g.seeds.len(),
         g.seeds,
         cfg.train.steps,
         g.eval_episodes,
-        g.eval_seed
+        g.eval_seed,
+        super::preset::describe(&cfg.scenario),
     );
     write_atomic(&out.join("ablation.csv"), csv.as_bytes())?;
     write_atomic(&out.join("ablation-timings.csv"), timings.as_bytes())?;
+    write_atomic(&out.join("cells.csv"), cells_csv.as_bytes())?;
+    write_atomic(&out.join("comparisons.csv"), comparisons.as_bytes())?;
+    let md = md + &report_figure(cfg, out, &runs)?;
     write_atomic(&out.join("ablation.md"), md.as_bytes())?;
     Ok(AblationSummary {
         out: out.to_path_buf(),
@@ -447,10 +640,82 @@ pub fn report(cfg: &AblationConfig, out: &Path, command: &str) -> Result<Ablatio
     })
 }
 
+/// `ablation-bars.png` and `.svg`: one bar per cell with its 95 % interval over seeds, for
+/// collisions, steps and time-outs. Returns the Markdown that shows it.
+#[cfg(feature = "figures")]
+fn report_figure(cfg: &AblationConfig, out: &Path, runs: &[RunEval]) -> Result<String> {
+    use super::figures::{barplots, Bar};
+    let metrics = metrics(cfg);
+    let panels: Vec<(&str, Vec<Bar>)> = [0usize, 1, 2]
+        .into_iter()
+        .map(|mi| {
+            let (column, title, range, _) = metrics[mi];
+            let bars = cfg
+                .ablation
+                .cells
+                .iter()
+                .map(|c| {
+                    let values: Vec<f64> = runs
+                        .iter()
+                        .filter(|e| e.cell == c.name())
+                        .map(|e| metric_of(e, column))
+                        .collect();
+                    let (value, ci95) = cell_interval(&values, range);
+                    Bar {
+                        label: c.label(),
+                        value,
+                        ci95,
+                        paper: None,
+                    }
+                })
+                .collect();
+            (title, bars)
+        })
+        .collect();
+    barplots(&panels, &out.join("ablation-bars.png"))?;
+    barplots(&panels, &out.join("ablation-bars.svg"))?;
+    Ok("\n![cells](ablation-bars.png)\n".into())
+}
+
+/// A build without the `figures` feature writes the tables only.
+#[cfg(not(feature = "figures"))]
+fn report_figure(_cfg: &AblationConfig, _out: &Path, _runs: &[RunEval]) -> Result<String> {
+    Ok(String::new())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::experiment::overrides::merge;
+
+    #[test]
+    fn questions_pair_the_cells_the_grid_is_about() {
+        let c = |algo, obs| Cell { algo, obs };
+        use Algo::*;
+        use ObsMode::*;
+        let cells = [
+            c(Ddqn, Plain),
+            c(Drqn, Plain),
+            c(Ddqn, Belief),
+            c(Drqn, Belief),
+            c(Ddqn, Fo),
+            c(Pqn, Belief),
+            c(Rpqn, Plain),
+        ];
+        let got: Vec<(&str, String, String)> = questions(&cells)
+            .into_iter()
+            .map(|q| (q.kind, q.a.name(), q.b.name()))
+            .collect();
+        let want = [
+            ("belief vs plain", "ddqn-belief", "ddqn-plain"),
+            ("belief vs plain", "drqn-belief", "drqn-plain"),
+            ("belief vs memory", "ddqn-belief", "drqn-plain"),
+            ("belief vs memory", "pqn-belief", "rpqn-plain"),
+            ("FO vs belief", "ddqn-fo", "ddqn-belief"),
+        ];
+        assert_eq!(got, want.map(|(k, a, b)| (k, a.to_string(), b.to_string())));
+        assert!(questions(&[c(Dqn, Plain)]).is_empty());
+    }
 
     #[test]
     fn shipped_belief_vs_memory_config_is_valid() {

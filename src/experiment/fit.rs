@@ -8,7 +8,9 @@
 //! measured episodes: a rate's from the rate pooled over both samples (the two-proportion z-test),
 //! the steps' from the measured episodes' standard deviation. The measured value's own error is
 //! over episodes for a row of one run, and over the training seeds (their values' standard error)
-//! for a learned row of several seeds, which also holds the seed-to-seed spread.
+//! for a learned row of several seeds, which also holds the seed-to-seed spread; never below the
+//! error of its pooled episodes (three seeds that all time out 0 % of the time do not make a
+//! rate known exactly).
 //!
 //! If the paper's numbers and the measured ones came from the same distributions, each z would be
 //! about standard normal and the sum about chi-squared with as many degrees of freedom as terms;
@@ -54,7 +56,8 @@ pub struct Term {
     pub group: Group,
     pub metric: &'static str,
     pub ours: f64,
-    /// standard error of `ours` (over episodes, or over seeds for several training seeds)
+    /// standard error of `ours` (over episodes, or over seeds for several training seeds, at
+    /// least the pooled episodes')
     pub ours_se: f64,
     pub paper: f64,
     /// the paper's sampling error estimated for its 1000 episodes
@@ -145,10 +148,11 @@ pub fn row_terms(row: &RowSample) -> Vec<Term> {
                 100.0 * (p * (1.0 - p)).sqrt()
             };
             let paper_se = episode_sd / PAPER_EPISODES.sqrt();
+            let over_episodes = episode_sd / n.sqrt();
             let ours_se = if per_run.len() >= 2 {
-                sd(&per_run) / (per_run.len() as f64).sqrt()
+                (sd(&per_run) / (per_run.len() as f64).sqrt()).max(over_episodes)
             } else {
-                episode_sd / n.sqrt()
+                over_episodes
             };
             let se = ours_se.hypot(paper_se);
             let diff = ours - paper;
@@ -188,18 +192,22 @@ pub fn markdown(f: &Fit) -> String {
             s.sum_z2, s.terms, s.p_value
         )
     };
-    let mut md = format!(
-        "Fit to the paper (sum of squared z-scores; docs/results.md, \"Which start speeds\"): **{}**; planners {}; learned policies {}",
-        sum(&f.total),
-        sum(&f.planners),
-        sum(&f.learned)
+    let parts: Vec<String> = [
+        ("planners", &f.planners),
+        ("learned policies", &f.learned),
+        ("reference networks (not in the total)", &f.reference),
+    ]
+    .into_iter()
+    .filter(|(_, s)| s.terms > 0)
+    .map(|(name, s)| format!("{name} {}", sum(s)))
+    .collect();
+    let mut md = String::from(
+        "Fit to the paper (sum of squared z-scores; docs/results.md, \"Which start speeds\"): ",
     );
-    if f.reference.terms > 0 {
-        md += &format!(
-            "; reference networks (not in the total) {}",
-            sum(&f.reference)
-        );
+    if f.total.terms > 0 {
+        md += &format!("**{}**; ", sum(&f.total));
     }
+    md += &parts.join("; ");
     md += ".\n\n| policy | z collisions | z steps | z time-outs |\n|---|---|---|---|\n";
     for row in f.terms.chunks(3) {
         md += &format!(
@@ -263,6 +271,15 @@ mod tests {
         let paper_se = 100.0 * (p * (1.0 - p) / 1000.0).sqrt();
         assert!((t.paper_se - paper_se).abs() < 1e-12);
         assert!((t.z - 1.0 / (1.0 + paper_se * paper_se).sqrt()).abs() < 1e-12);
+        // Seeds that agree exactly fall back on the error of their pooled episodes.
+        let same = RowSample {
+            runs: vec![&a, &a],
+            ..row
+        };
+        let t = &row_terms(&same)[0];
+        let p: f64 = (0.01 * 2000.0 + 0.01 * 1000.0) / 3000.0;
+        let over_episodes = 100.0 * (p * (1.0 - p) / 2000.0).sqrt();
+        assert!((t.ours_se - over_episodes).abs() < 1e-12, "{}", t.ours_se);
     }
 
     #[test]

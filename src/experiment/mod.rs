@@ -68,6 +68,16 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_str(&text).with_context(|| format!("{}: corrupt", path.display()))
 }
 
+/// One CSV record with its line end, quoted where a field needs it (RFC 4180, by the csv
+/// crate): every CSV file the experiments write is made of these.
+pub fn csv_record<T: AsRef<[u8]>>(fields: impl IntoIterator<Item = T>) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(fields)
+        .expect("writing to memory cannot fail");
+    let bytes = w.into_inner().expect("flushing to memory cannot fail");
+    String::from_utf8(bytes).expect("the fields are UTF-8")
+}
+
 /// Write `value` as pretty JSON, atomically.
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     write_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())?;

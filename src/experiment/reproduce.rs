@@ -129,8 +129,8 @@ pub struct ReproduceConfig {
     pub train: TrainSettings,
     pub dqn: DqnConfig,
     pub mcts: MctsSettings,
-    /// the evaluation scenario (dense traffic); training uses it with the curriculum's car
-    /// ranges
+    /// the evaluation scenario (dense traffic, main-lane start speeds N(15, 1): the `paper-v15`
+    /// preset); training uses it with the curriculum's car ranges
     pub scenario: ScenarioConfig,
 }
 
@@ -169,7 +169,12 @@ impl Default for ReproduceConfig {
             train,
             dqn: DqnConfig::default(),
             mcts: MctsSettings::default(),
-            scenario: ScenarioConfig::default(),
+            // The start speeds the paper's table fits (docs/results.md, "Which start speeds").
+            scenario: {
+                let mut s = ScenarioConfig::default();
+                super::preset::Preset::PaperV15.apply(&mut s);
+                s
+            },
         }
     }
 }
@@ -620,35 +625,55 @@ pub fn markdown_table(rows: &[Row]) -> String {
 }
 
 fn csv(rows: &[Row]) -> String {
-    let mut s = String::from("policy,label,collision_pct,collision_pct_lo,collision_pct_hi,avg_steps,avg_steps_lo,avg_steps_hi,timeout_pct,timeout_pct_lo,timeout_pct_hi,interval,seeds,episodes,eval_seed,train_wall_s,eval_wall_s,paper_collision_pct,paper_avg_steps,paper_timeout_pct\n");
+    let mut s = super::csv_record([
+        "policy",
+        "label",
+        "collision_pct",
+        "collision_pct_lo",
+        "collision_pct_hi",
+        "avg_steps",
+        "avg_steps_lo",
+        "avg_steps_hi",
+        "timeout_pct",
+        "timeout_pct_lo",
+        "timeout_pct_hi",
+        "interval",
+        "seeds",
+        "episodes",
+        "eval_seed",
+        "train_wall_s",
+        "eval_wall_s",
+        "paper_collision_pct",
+        "paper_avg_steps",
+        "paper_timeout_pct",
+    ]);
     for r in rows {
-        s += &format!(
-            "{},\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.policy,
-            r.label,
-            r.collision_pct,
-            r.collision_pct_ci95[0],
-            r.collision_pct_ci95[1],
-            r.avg_steps,
-            r.avg_steps_ci95[0],
-            r.avg_steps_ci95[1],
-            r.timeout_pct,
-            r.timeout_pct_ci95[0],
-            r.timeout_pct_ci95[1],
-            r.interval,
+        s += &super::csv_record([
+            r.policy.to_string(),
+            r.label.to_string(),
+            r.collision_pct.to_string(),
+            r.collision_pct_ci95[0].to_string(),
+            r.collision_pct_ci95[1].to_string(),
+            r.avg_steps.to_string(),
+            r.avg_steps_ci95[0].to_string(),
+            r.avg_steps_ci95[1].to_string(),
+            r.timeout_pct.to_string(),
+            r.timeout_pct_ci95[0].to_string(),
+            r.timeout_pct_ci95[1].to_string(),
+            r.interval.to_string(),
             r.seeds
                 .iter()
                 .map(|s| s.to_string())
                 .collect::<Vec<_>>()
                 .join(" "),
-            r.episodes,
-            r.eval_seed,
+            r.episodes.to_string(),
+            r.eval_seed.to_string(),
             r.train_wall_s.map_or(String::new(), |w| format!("{w:.1}")),
-            (r.eval_wall_s * 10.0).round() / 10.0,
-            r.paper_collision_pct,
-            r.paper_avg_steps,
-            r.paper_timeout_pct
-        );
+            ((r.eval_wall_s * 10.0).round() / 10.0).to_string(),
+            r.paper_collision_pct.to_string(),
+            r.paper_avg_steps.to_string(),
+            r.paper_timeout_pct.to_string(),
+        ]);
     }
     s
 }

@@ -863,7 +863,7 @@ pub fn train_run(
             .map_err(learner_error)?
             .clone();
         window.extend_from_slice(&p.finished_returns);
-        let mut eval_cols: Option<String> = None;
+        let mut eval_cols: Option<[String; 4]> = None;
         if p.env_steps >= next_eval {
             next_eval += t.eval_every;
             // Greedy evaluation on seeds apart from training; the best weights are kept.
@@ -873,13 +873,12 @@ pub fn train_run(
                 t.eval_episodes,
                 t.seed + PERIODIC_EVAL_SEED_OFFSET,
             )?;
-            eval_cols = Some(format!(
-                "{},{},{},{}",
-                s.collision_pct / 100.0,
-                s.timeout_pct / 100.0,
-                s.success_pct / 100.0,
-                s.avg_steps
-            ));
+            eval_cols = Some([
+                (s.collision_pct / 100.0).to_string(),
+                (s.timeout_pct / 100.0).to_string(),
+                (s.success_pct / 100.0).to_string(),
+                s.avg_steps.to_string(),
+            ]);
             // A NaN average would win the first comparison and lose every later one, keeping
             // its weights as the "best" for good: it can only be a defect, so it stops the run.
             ensure!(
@@ -894,24 +893,29 @@ pub fn train_run(
             }
         }
         if p.env_steps >= next_log || p.env_steps >= t.steps || eval_cols.is_some() {
-            let eval_cols = eval_cols.unwrap_or_else(|| ",,,".into());
+            let eval_cols = eval_cols.unwrap_or_default();
             next_log = next_log.max((p.env_steps / log_every + 1) * log_every);
             let o = *outcomes.lock().unwrap();
             let m = agent.metrics();
             let done = (o.episodes - last.1.episodes).max(1) as f64;
             let wall = start.elapsed().as_secs_f64();
-            state.metrics += &format!(
-                "{},{},{},{},{},{},{},{},{eval_cols},{},{wall}\n",
-                p.env_steps,
-                p.episodes,
-                window.iter().sum::<f32>() / window.len().max(1) as f32,
-                m.exploration_rate,
+            let [e0, e1, e2, e3] = eval_cols;
+            state.metrics += &super::csv_record([
+                p.env_steps.to_string(),
+                p.episodes.to_string(),
+                (window.iter().sum::<f32>() / window.len().max(1) as f32).to_string(),
+                m.exploration_rate.to_string(),
                 m.td_loss.map_or(String::new(), |l| l.to_string()),
                 m.q_values.map_or(String::new(), |q| q.to_string()),
-                (o.collisions - last.1.collisions) as f64 / done,
-                (o.timeouts - last.1.timeouts) as f64 / done,
-                (p.env_steps - last.0) as f64 / (wall - last.2).max(1e-9),
-            );
+                ((o.collisions - last.1.collisions) as f64 / done).to_string(),
+                ((o.timeouts - last.1.timeouts) as f64 / done).to_string(),
+                e0,
+                e1,
+                e2,
+                e3,
+                ((p.env_steps - last.0) as f64 / (wall - last.2).max(1e-9)).to_string(),
+                wall.to_string(),
+            ]);
             let status = format!(
                 "eps {:.3}  collisions {:.1} %  time-outs {:.1} %",
                 m.exploration_rate,
