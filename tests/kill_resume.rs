@@ -264,6 +264,8 @@ fn a_reproduction_killed_at_random_moments_resumes_to_the_same_table() {
         strings(&[
             "reproduce",
             "--quick",
+            "--seeds",
+            "1",
             "--set",
             "quick.steps=6000",
             "--set",

@@ -31,7 +31,7 @@ fn reproduce(out: &Path, extra: &[&str]) -> std::process::Output {
 fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r");
-    let first = reproduce(&out, &[]);
+    let first = reproduce(&out, &["--seeds", "1"]);
     assert!(
         first.status.success(),
         "{}",
@@ -111,7 +111,7 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     assert!(table.contains("| MCTS (c=0.5) |"), "{table}");
 
     // Again: every stage is found finished and the results are the same.
-    let again = reproduce(&out, &[]);
+    let again = reproduce(&out, &["--seeds", "1"]);
     assert!(again.status.success());
     let err = String::from_utf8_lossy(&again.stderr);
     assert_eq!(err.matches("finished earlier, kept").count(), 10, "{err}");
@@ -121,7 +121,7 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     );
 
     // Another config in the same directory is refused, not mixed in.
-    let other = reproduce(&out, &["--set", "reproduce.eval_seed=5"]);
+    let other = reproduce(&out, &["--seeds", "1", "--set", "reproduce.eval_seed=5"]);
     assert!(!other.status.success());
     assert!(String::from_utf8_lossy(&other.stderr).contains("another config"));
 

@@ -51,7 +51,7 @@ def test_reproduce_writes_the_table(tmp_path):
     summary = coopmerge.reproduce(
         tmp_path / "rep",
         quick=True,
-        **{"quick.steps": 10_000, "quick.eval_episodes": 10, "reproduce.policies": ["rl"], "reproduce.gif": False},
+        **{"quick.steps": 10_000, "quick.eval_episodes": 10, "reproduce.policies": ["rl"], "reproduce.gif": False, "reproduce.seeds": 1},
     )
     assert (tmp_path / "rep" / "results.csv").is_file()
     (row,) = summary["rows"]

@@ -725,8 +725,31 @@ mod tests {
         merge(&mut tree, toml::Value::Table(file));
         let cfg: AblationConfig = tree.try_into().unwrap();
         cfg.validate().unwrap();
-        assert_eq!(cfg.ablation.cells.len(), 6);
-        assert!(cfg.ablation.seeds.len() >= 3);
+        // Five learners x three inputs, ten seeds (issue 30).
+        assert_eq!(cfg.ablation.cells.len(), 15);
+        assert!(cfg.ablation.seeds.len() >= 10);
         assert_eq!((cfg.scenario.min_cars, cfg.scenario.max_cars), (10, 14));
+        let kinds: Vec<&str> = questions(&cfg.ablation.cells)
+            .iter()
+            .map(|q| q.kind)
+            .collect();
+        assert_eq!(
+            kinds.iter().filter(|k| **k == "belief vs memory").count(),
+            3
+        );
+        // Each learner acts on its own number of envs: 8 for the replay learners, 256 for PQN.
+        let envs = |algo| {
+            cfg.run_config(
+                Cell {
+                    algo,
+                    obs: ObsMode::Plain,
+                },
+                0,
+            )
+            .unwrap()
+            .train
+            .envs
+        };
+        assert_eq!((envs(Algo::Ddqn), envs(Algo::Pqn)), (Some(8), Some(256)));
     }
 }

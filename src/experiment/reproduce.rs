@@ -62,7 +62,7 @@ pub struct Settings {
 impl Default for Settings {
     fn default() -> Self {
         Settings {
-            seeds: 1,
+            seeds: 3,
             eval_episodes: 1000,
             eval_seed: 2019,
             threads: 2,
