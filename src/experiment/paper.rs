@@ -55,18 +55,18 @@ impl PolicyId {
         PolicyId::BeliefRl,
     ];
 
-    /// Every policy `reproduce` knows, in table order.
-    pub const ALL: [PolicyId; 9] = [
-        PolicyId::MctsFo,
-        PolicyId::MctsC0,
-        PolicyId::MctsC1,
-        PolicyId::MctsC05,
-        PolicyId::RlFo,
-        PolicyId::Rl,
-        PolicyId::BeliefRl,
-        PolicyId::ReferenceRl,
-        PolicyId::ReferenceBeliefRl,
-    ];
+    /// Every policy `reproduce` knows, in table order: the paper's rows, then the reference
+    /// networks.
+    pub const ALL: [PolicyId; 9] = {
+        let mut all = [PolicyId::ReferenceBeliefRl; 9];
+        let mut i = 0;
+        while i < Self::PAPER.len() {
+            all[i] = Self::PAPER[i];
+            i += 1;
+        }
+        all[7] = PolicyId::ReferenceRl;
+        all
+    };
 
     /// The config and file name.
     pub fn name(self) -> &'static str {
@@ -185,6 +185,11 @@ mod tests {
             assert!(p.learned().is_none() && p.assumption(false).is_none());
         }
         assert_eq!(PolicyId::ReferenceRl.paper(), PolicyId::Rl.paper());
+        assert_eq!(PolicyId::ALL[..7], PolicyId::PAPER);
+        assert_eq!(
+            PolicyId::ALL[7..],
+            [PolicyId::ReferenceRl, PolicyId::ReferenceBeliefRl]
+        );
         assert_eq!(PolicyId::Rl.group(), Group::Learned);
         assert_eq!(PolicyId::MctsC1.group(), Group::Planners);
     }
