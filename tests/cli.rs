@@ -634,3 +634,24 @@ fn a_seed_beyond_toml_integers_is_refused_by_name_not_wrapped() {
         "--seed 9223372036854775808: at most 9223372036854775807",
     );
 }
+
+#[test]
+fn a_belief_filter_for_another_input_is_refused_by_name() {
+    // It used to train on the belief under the plain input's name.
+    fails_with(
+        &["train", "--belief", "grid", "--steps", "10"],
+        "train.obs = \"plain\" with a [scenario.belief] filter",
+    );
+    fails_with(
+        &[
+            "train",
+            "--obs",
+            "fo",
+            "--set",
+            "scenario.belief.filter=grid",
+            "--steps",
+            "10",
+        ],
+        "the belief input is train.obs = \"belief\" (--obs belief)",
+    );
+}

@@ -128,7 +128,13 @@ impl AblationConfig {
         Ok(cfg)
     }
 
+    /// The run of `cell` with training seed `seed`. The grid's `[scenario.belief]` table, if
+    /// any, configures the filter of its belief cells; the other cells run without one.
     pub fn run_config(&self, cell: Cell, seed: u64) -> Result<RunConfig> {
+        let mut scenario = self.scenario.clone();
+        if cell.obs != ObsMode::Belief {
+            scenario.belief = None;
+        }
         let mut run = RunConfig {
             train: TrainSettings {
                 algo: cell.algo,
@@ -141,7 +147,7 @@ impl AblationConfig {
             dqn: self.dqn.clone(),
             drqn: self.drqn.clone(),
             pqn: self.pqn.clone(),
-            scenario: self.scenario.clone(),
+            scenario,
         };
         run.finish()
             .with_context(|| format!("the runs of {}", cell.name()))?;
@@ -715,6 +721,30 @@ mod tests {
         ];
         assert_eq!(got, want.map(|(k, a, b)| (k, a.to_string(), b.to_string())));
         assert!(questions(&[c(Dqn, Plain)]).is_empty());
+    }
+
+    #[test]
+    fn shipped_uniform_config_gives_the_grid_filter_to_its_belief_cells_only() {
+        let text = include_str!("../../configs/belief-vs-memory-uniform.toml");
+        let file: toml::Table = toml::from_str(text).unwrap();
+        let mut tree = toml::Value::try_from(AblationConfig::default()).unwrap();
+        merge(&mut tree, toml::Value::Table(file));
+        let cfg: AblationConfig = tree.try_into().unwrap();
+        cfg.validate().unwrap();
+        assert_eq!(cfg.ablation.cells.len(), 15);
+        for &cell in &cfg.ablation.cells {
+            let run = cfg.run_config(cell, 0).unwrap();
+            let s = &run.scenario;
+            assert_eq!((s.min_cars, s.max_cars), (5, 12));
+            assert_eq!(s.cooperation, crate::model::config::Cooperation::Uniform);
+            match cell.obs {
+                ObsMode::Belief => assert_eq!(
+                    s.belief.as_ref().map(|b| b.filter),
+                    Some(crate::model::config::FilterKind::Grid)
+                ),
+                _ => assert!(s.belief.is_none(), "{}", cell.name()),
+            }
+        }
     }
 
     #[test]

@@ -177,6 +177,13 @@ impl RunConfig {
 
     /// Apply the observation mode and check every value.
     pub fn finish(&mut self) -> Result<()> {
+        // A belief filter puts the belief in the observation's cooperation slots: with another
+        // input the run would train on the belief under that input's name.
+        ensure!(
+            self.train.obs == ObsMode::Belief || self.scenario.belief.is_none(),
+            "train.obs = \"{}\" with a [scenario.belief] filter: the belief input is train.obs = \"belief\" (--obs belief)",
+            self.train.obs.name()
+        );
         self.train.obs.apply(&mut self.scenario);
         self.dqn.double_q = self.train.algo == Algo::Ddqn;
         self.dqn.max_steps = self.train.steps;
