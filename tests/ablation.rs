@@ -113,9 +113,20 @@ fn ablation_runs_the_grid_writes_its_tables_and_resumes() {
         );
         assert!(lo <= d + 1e-9 && d <= hi + 1e-9, "{row:?}");
     }
-    for f in ["ablation-bars.png", "ablation-bars.svg"] {
+    for f in [
+        "ablation-bars.png",
+        "ablation-bars.svg",
+        "ablation-curves-ddqn.png",
+        "ablation-curves-ddqn.svg",
+        "ablation-curves-drqn.svg",
+    ] {
         assert!(out_dir.join(f).is_file(), "{f} missing");
     }
+    let svg = std::fs::read_to_string(out_dir.join("ablation-curves-ddqn.svg")).unwrap();
+    assert!(
+        svg.contains("Double DQN (belief) (3 seeds)") && svg.contains("mean ± 1 sd over seeds"),
+        "the legend names the cells and the band"
+    );
 
     let again = coopmerge(&args);
     assert!(again.status.success());

@@ -485,7 +485,8 @@ pub fn questions(cells: &[Cell]) -> Vec<Question> {
 /// - `cells.csv`: each cell's mean and 95 % Student-t interval over seeds per metric;
 /// - `comparisons.csv`: for each of [`questions`] and each metric, the difference of the cells'
 ///   means with a bootstrap 95 % interval and a permutation-test p-value over seeds;
-/// - `ablation.md`: both tables; `ablation-bars.png` / `.svg`: the cells with their intervals.
+/// - `ablation.md`: both tables; `ablation-bars.png` / `.svg`: the cells with their intervals;
+///   `ablation-curves-ALGO.png` / `.svg`: learning curves with bands over seeds.
 pub fn report(cfg: &AblationConfig, out: &Path, command: &str) -> Result<AblationSummary> {
     use super::csv_record;
     let g = &cfg.ablation;
@@ -647,7 +648,8 @@ pub fn report(cfg: &AblationConfig, out: &Path, command: &str) -> Result<Ablatio
 }
 
 /// `ablation-bars.png` and `.svg`: one bar per cell with its 95 % interval over seeds, for
-/// collisions, steps and time-outs. Returns the Markdown that shows it.
+/// collisions, steps and time-outs; `ablation-curves-ALGO.png` and `.svg`: each learner's
+/// learning curves, a band over seeds per input. Returns the Markdown that shows them.
 #[cfg(feature = "figures")]
 fn report_figure(cfg: &AblationConfig, out: &Path, runs: &[RunEval]) -> Result<String> {
     use super::figures::{barplots, Bar};
@@ -680,7 +682,37 @@ fn report_figure(cfg: &AblationConfig, out: &Path, runs: &[RunEval]) -> Result<S
         .collect();
     barplots(&panels, &out.join("ablation-bars.png"))?;
     barplots(&panels, &out.join("ablation-bars.svg"))?;
-    Ok("\n![cells](ablation-bars.png)\n".into())
+    let mut md = String::from("\n![cells](ablation-bars.png)\n");
+    // Learning curves, one figure per learner: its inputs' bands over seeds.
+    let mut algos: Vec<Algo> = Vec::new();
+    for c in &cfg.ablation.cells {
+        if !algos.contains(&c.algo) {
+            algos.push(c.algo);
+        }
+    }
+    for algo in algos {
+        let mut groups = Vec::new();
+        for c in cfg.ablation.cells.iter().filter(|c| c.algo == algo) {
+            let seeds = cfg
+                .ablation
+                .seeds
+                .iter()
+                .map(|&s| {
+                    let path = run_dir(out, *c, s).join("metrics.csv");
+                    let text = std::fs::read_to_string(&path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    super::figures::curve_of_metrics(&text)
+                        .with_context(|| path.display().to_string())
+                })
+                .collect::<Result<Vec<_>>>()?;
+            groups.push((c.label(), seeds));
+        }
+        let name = format!("ablation-curves-{}", algo.name());
+        super::figures::learning_curve_bands(&groups, &out.join(format!("{name}.png")))?;
+        super::figures::learning_curve_bands(&groups, &out.join(format!("{name}.svg")))?;
+        md += &format!("\n![{} learning curves]({name}.png)\n", algo.label());
+    }
+    Ok(md)
 }
 
 /// A build without the `figures` feature writes the tables only.

@@ -334,19 +334,187 @@ impl Still for Curves<'_> {
                 .label_style((FONT, 13))
                 .draw()?;
             for (i, (_, points)) in runs.iter().enumerate() {
-                // A centred mean over 9 log rows: a row holds the few episodes that ended in
-                // its window. Width 1, since plotters draws near-vertical wide strokes with
-                // spikes.
-                let smooth = (0..points.len()).map(|k| {
-                    let w = &points[k.saturating_sub(4)..(k + 5).min(points.len())];
-                    (x(&points[k]), w.iter().map(y).sum::<f64>() / w.len() as f64)
-                });
+                // Width 1, since plotters draws near-vertical wide strokes with spikes.
+                let smooth = points.iter().map(x).zip(smoothed(points, y));
                 chart.draw_series(LineSeries::new(smooth, palette(i + 4).stroke_width(1)))?;
             }
         }
         let font = (FONT, 15).into_font();
         for (i, (label, _)) in runs.iter().enumerate() {
             let x = 20 + 300 * i as i32;
+            legend.draw(&PathElement::new(
+                [(x, 25), (x + 24, 25)],
+                palette(i + 4).stroke_width(3),
+            ))?;
+            legend.draw(&Text::new(label.clone(), (x + 30, 17), font.clone()))?;
+        }
+        Ok(())
+    }
+}
+
+/// The centred mean over 9 log rows of `y` at each point (a row holds the few episodes that
+/// ended in its log window).
+fn smoothed(points: &[CurvePoint], y: fn(&CurvePoint) -> f64) -> Vec<f64> {
+    (0..points.len())
+        .map(|k| {
+            let w = &points[k.saturating_sub(4)..(k + 5).min(points.len())];
+            w.iter().map(y).sum::<f64>() / w.len() as f64
+        })
+        .collect()
+}
+
+/// One curve over seeds: at each log row (the seeds of one config log at the same env steps),
+/// the mean env steps and wall time and, for collisions and time-outs, the mean and the
+/// standard deviation over the seeds of the smoothed rates.
+struct Band {
+    env_steps: Vec<f64>,
+    wall_s: Vec<f64>,
+    /// (mean, standard deviation) per row: collisions %, then time-outs %
+    rates: [Vec<(f64, f64)>; 2],
+}
+
+impl Band {
+    fn of(seeds: &[Vec<CurvePoint>]) -> Band {
+        let n = seeds.iter().map(Vec::len).min().unwrap_or(0);
+        let mean_sd = |v: &[f64]| {
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            let var = if v.len() > 1 {
+                v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64
+            } else {
+                0.0
+            };
+            (m, var.sqrt())
+        };
+        let column = |f: fn(&CurvePoint) -> f64| -> Vec<(f64, f64)> {
+            let smooth: Vec<Vec<f64>> = seeds.iter().map(|p| smoothed(&p[..n], f)).collect();
+            (0..n)
+                .map(|k| mean_sd(&smooth.iter().map(|s| s[k]).collect::<Vec<_>>()))
+                .collect()
+        };
+        let at = |f: fn(&CurvePoint) -> f64| -> Vec<f64> {
+            (0..n)
+                .map(|k| seeds.iter().map(|p| f(&p[k])).sum::<f64>() / seeds.len() as f64)
+                .collect()
+        };
+        Band {
+            env_steps: at(|q| q.env_steps as f64 / 1e6),
+            wall_s: at(|q| q.wall_s),
+            rates: [column(|q| q.collision_pct), column(|q| q.timeout_pct)],
+        }
+    }
+}
+
+/// Learning curves with a band over seeds: for each labelled group of runs (the seeds of one
+/// cell), the mean over seeds of the training episodes' collision and time-out rates (smoothed
+/// as in [`learning_curves`]) with a band of one standard deviation either side, against env
+/// steps (top) and against the seeds' mean wall time (bottom).
+pub fn learning_curve_bands(groups: &[(String, Vec<Vec<CurvePoint>>)], path: &Path) -> Result<()> {
+    ensure!(
+        groups.iter().any(|(_, s)| s.iter().any(|p| !p.is_empty())),
+        "{}: no logged points to draw",
+        path.display()
+    );
+    let bands: Vec<(String, Band)> = groups
+        .iter()
+        .map(|(label, seeds)| (format!("{label} ({} seeds)", seeds.len()), Band::of(seeds)))
+        .collect();
+    still(path, &Bands(&bands))
+}
+
+struct Bands<'a>(&'a [(String, Band)]);
+
+impl Still for Bands<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1200, 800)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let bands = self.0;
+        let (plots, legend) = root.split_vertically(root.dim_in_pixel().1 - 50);
+        let areas = plots.split_evenly((2, 2));
+        let max = |f: fn(&Band) -> &Vec<f64>| {
+            bands
+                .iter()
+                .flat_map(|(_, b)| f(b).iter().copied())
+                .fold(1e-6, f64::max)
+        };
+        let (max_steps, max_wall) = (max(|b| &b.env_steps), max(|b| &b.wall_s));
+        type Xs = fn(&Band) -> &Vec<f64>;
+        let panels: [(&str, &str, f64, Xs, usize); 4] = [
+            (
+                "collisions %",
+                "env steps (millions)",
+                max_steps,
+                |b| &b.env_steps,
+                0,
+            ),
+            (
+                "time-outs %",
+                "env steps (millions)",
+                max_steps,
+                |b| &b.env_steps,
+                1,
+            ),
+            (
+                "collisions %",
+                "wall time (s), mean over seeds",
+                max_wall,
+                |b| &b.wall_s,
+                0,
+            ),
+            (
+                "time-outs %",
+                "wall time (s), mean over seeds",
+                max_wall,
+                |b| &b.wall_s,
+                1,
+            ),
+        ];
+        for (area, (title, xlabel, xmax, xs, m)) in areas.iter().zip(panels) {
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    format!("training episodes: {title}, mean ± 1 sd over seeds"),
+                    (FONT, 18),
+                )
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(48)
+                .build_cartesian_2d(0f64..xmax, 0f64..100f64)?;
+            chart
+                .configure_mesh()
+                .x_desc(xlabel)
+                .label_style((FONT, 13))
+                .draw()?;
+            for (i, (_, b)) in bands.iter().enumerate() {
+                let colour = palette(i + 4);
+                let x = xs(b);
+                let r = &b.rates[m];
+                let upper = x
+                    .iter()
+                    .zip(r)
+                    .map(|(&x, &(m, sd))| (x, (m + sd).min(100.0)));
+                let lower = x.iter().zip(r).map(|(&x, &(m, sd))| (x, (m - sd).max(0.0)));
+                let outline: Vec<(f64, f64)> = upper.chain(lower.rev()).collect();
+                chart.draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    colour.mix(0.2).filled(),
+                )))?;
+                chart.draw_series(LineSeries::new(
+                    x.iter().zip(r).map(|(&x, &(m, _))| (x, m)),
+                    colour.stroke_width(1),
+                ))?;
+            }
+        }
+        let font = (FONT, 15).into_font();
+        for (i, (label, _)) in bands.iter().enumerate() {
+            let x = 20 + 300 * i as i32;
+            legend.draw(&Rectangle::new(
+                [(x, 18), (x + 24, 32)],
+                palette(i + 4).mix(0.35).filled(),
+            ))?;
             legend.draw(&PathElement::new(
                 [(x, 25), (x + 24, 25)],
                 palette(i + 4).stroke_width(3),
@@ -697,4 +865,49 @@ pub fn episode(frames: &[Frame], path: &Path) -> Result<()> {
         }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(rates: &[f64], wall_per_row: f64) -> Vec<CurvePoint> {
+        rates
+            .iter()
+            .enumerate()
+            .map(|(k, &r)| CurvePoint {
+                env_steps: 1000 * (k as u64 + 1),
+                wall_s: wall_per_row * (k as f64 + 1.0),
+                collision_pct: r,
+                timeout_pct: 100.0 - r,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn bands_are_the_mean_and_spread_of_the_smoothed_seeds() {
+        // Constant rates, so smoothing leaves them: seeds at 10 % and 30 % collisions give a
+        // mean of 20 and a standard deviation of 14.142 at every row; the shorter seed sets the
+        // rows, the wall times are averaged.
+        let seeds = [run(&[10.0; 5], 1.0), run(&[30.0; 4], 3.0)];
+        let b = Band::of(&seeds);
+        assert_eq!(b.env_steps, [0.001, 0.002, 0.003, 0.004]);
+        assert_eq!(b.wall_s, [2.0, 4.0, 6.0, 8.0]);
+        for (&(m, sd), &(tm, tsd)) in b.rates[0].iter().zip(&b.rates[1]) {
+            assert!((m - 20.0).abs() < 1e-12 && (sd - 200f64.sqrt()).abs() < 1e-9);
+            assert!((tm - 80.0).abs() < 1e-12 && (tsd - sd).abs() < 1e-9);
+        }
+        // One seed: no spread.
+        assert!(Band::of(&seeds[..1]).rates[0]
+            .iter()
+            .all(|&(_, sd)| sd == 0.0));
+    }
+
+    #[test]
+    fn smoothing_is_a_centred_mean_over_nine_rows() {
+        let p = run(&[0.0, 0.0, 0.0, 0.0, 90.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0);
+        let s = smoothed(&p, |q| q.collision_pct);
+        // Row 0 averages rows 0-4; row 4 averages rows 0-8; row 9 averages rows 5-9.
+        assert_eq!((s[0], s[4], s[9]), (18.0, 10.0, 0.0));
+    }
 }
