@@ -265,91 +265,17 @@ pub fn learning_curves(runs: &[(String, Vec<CurvePoint>)], path: &Path) -> Resul
         "{}: no logged points to draw",
         path.display()
     );
-    still(path, &Curves(runs))
-}
-
-struct Curves<'a>(&'a [(String, Vec<CurvePoint>)]);
-
-impl Still for Curves<'_> {
-    fn size(&self) -> (u32, u32) {
-        (1200, 800)
-    }
-
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
-    where
-        DB::ErrorType: 'static,
-    {
-        let runs = self.0;
-        let (plots, legend) = root.split_vertically(root.dim_in_pixel().1 - 50);
-        let areas = plots.split_evenly((2, 2));
-        let max_steps = runs
-            .iter()
-            .flat_map(|(_, p)| p.iter().map(|q| q.env_steps as f64 / 1e6))
-            .fold(1e-6, f64::max);
-        let max_wall = runs
-            .iter()
-            .flat_map(|(_, p)| p.iter().map(|q| q.wall_s))
-            .fold(1e-6, f64::max);
-        type Pick = fn(&CurvePoint) -> f64;
-        let panels: [(&str, &str, f64, Pick, Pick); 4] = [
-            (
-                "collisions %",
-                "env steps (millions)",
-                max_steps,
-                |q| q.env_steps as f64 / 1e6,
-                |q| q.collision_pct,
-            ),
-            (
-                "time-outs %",
-                "env steps (millions)",
-                max_steps,
-                |q| q.env_steps as f64 / 1e6,
-                |q| q.timeout_pct,
-            ),
-            (
-                "collisions %",
-                "wall time (s)",
-                max_wall,
-                |q| q.wall_s,
-                |q| q.collision_pct,
-            ),
-            (
-                "time-outs %",
-                "wall time (s)",
-                max_wall,
-                |q| q.wall_s,
-                |q| q.timeout_pct,
-            ),
-        ];
-        for (area, (title, xlabel, xmax, x, y)) in areas.iter().zip(panels) {
-            let mut chart = ChartBuilder::on(area)
-                .caption(format!("training episodes: {title}"), (FONT, 18))
-                .margin(10)
-                .x_label_area_size(40)
-                .y_label_area_size(48)
-                .build_cartesian_2d(0f64..xmax, 0f64..100f64)?;
-            chart
-                .configure_mesh()
-                .x_desc(xlabel)
-                .label_style((FONT, 13))
-                .draw()?;
-            for (i, (_, points)) in runs.iter().enumerate() {
-                // Width 1, since plotters draws near-vertical wide strokes with spikes.
-                let smooth = points.iter().map(x).zip(smoothed(points, y));
-                chart.draw_series(LineSeries::new(smooth, palette(i + 4).stroke_width(1)))?;
-            }
-        }
-        let font = (FONT, 15).into_font();
-        for (i, (label, _)) in runs.iter().enumerate() {
-            let x = 20 + 300 * i as i32;
-            legend.draw(&PathElement::new(
-                [(x, 25), (x + 24, 25)],
-                palette(i + 4).stroke_width(3),
-            ))?;
-            legend.draw(&Text::new(label.clone(), (x + 30, 17), font.clone()))?;
-        }
-        Ok(())
-    }
+    let bands: Vec<(String, Band)> = runs
+        .iter()
+        .map(|(label, points)| (label.clone(), Band::of(std::slice::from_ref(points))))
+        .collect();
+    still(
+        path,
+        &Bands {
+            bands: &bands,
+            over_seeds: false,
+        },
+    )
 }
 
 /// The centred mean over 9 log rows of `y` at each point (a row holds the few episodes that
@@ -418,10 +344,21 @@ pub fn learning_curve_bands(groups: &[(String, Vec<Vec<CurvePoint>>)], path: &Pa
         .iter()
         .map(|(label, seeds)| (format!("{label} ({} seeds)", seeds.len()), Band::of(seeds)))
         .collect();
-    still(path, &Bands(&bands))
+    still(
+        path,
+        &Bands {
+            bands: &bands,
+            over_seeds: true,
+        },
+    )
 }
 
-struct Bands<'a>(&'a [(String, Band)]);
+/// The four panels of a learning-curve figure; `over_seeds`: each curve is a mean over seeds,
+/// drawn with its band (otherwise one run each).
+struct Bands<'a> {
+    bands: &'a [(String, Band)],
+    over_seeds: bool,
+}
 
 impl Still for Bands<'_> {
     fn size(&self) -> (u32, u32) {
@@ -432,7 +369,7 @@ impl Still for Bands<'_> {
     where
         DB::ErrorType: 'static,
     {
-        let bands = self.0;
+        let bands = self.bands;
         let (plots, legend) = root.split_vertically(root.dim_in_pixel().1 - 50);
         let areas = plots.split_evenly((2, 2));
         let max = |f: fn(&Band) -> &Vec<f64>| {
@@ -443,6 +380,11 @@ impl Still for Bands<'_> {
         };
         let (max_steps, max_wall) = (max(|b| &b.env_steps), max(|b| &b.wall_s));
         type Xs = fn(&Band) -> &Vec<f64>;
+        let (wall, band) = if self.over_seeds {
+            ("wall time (s), mean over seeds", ", mean ± 1 sd over seeds")
+        } else {
+            ("wall time (s)", "")
+        };
         let panels: [(&str, &str, f64, Xs, usize); 4] = [
             (
                 "collisions %",
@@ -458,27 +400,12 @@ impl Still for Bands<'_> {
                 |b| &b.env_steps,
                 1,
             ),
-            (
-                "collisions %",
-                "wall time (s), mean over seeds",
-                max_wall,
-                |b| &b.wall_s,
-                0,
-            ),
-            (
-                "time-outs %",
-                "wall time (s), mean over seeds",
-                max_wall,
-                |b| &b.wall_s,
-                1,
-            ),
+            ("collisions %", wall, max_wall, |b| &b.wall_s, 0),
+            ("time-outs %", wall, max_wall, |b| &b.wall_s, 1),
         ];
         for (area, (title, xlabel, xmax, xs, m)) in areas.iter().zip(panels) {
             let mut chart = ChartBuilder::on(area)
-                .caption(
-                    format!("training episodes: {title}, mean ± 1 sd over seeds"),
-                    (FONT, 18),
-                )
+                .caption(format!("training episodes: {title}{band}"), (FONT, 18))
                 .margin(10)
                 .x_label_area_size(40)
                 .y_label_area_size(48)
@@ -497,11 +424,14 @@ impl Still for Bands<'_> {
                     .zip(r)
                     .map(|(&x, &(m, sd))| (x, (m + sd).min(100.0)));
                 let lower = x.iter().zip(r).map(|(&x, &(m, sd))| (x, (m - sd).max(0.0)));
-                let outline: Vec<(f64, f64)> = upper.chain(lower.rev()).collect();
-                chart.draw_series(std::iter::once(Polygon::new(
-                    outline,
-                    colour.mix(0.2).filled(),
-                )))?;
+                if self.over_seeds {
+                    let outline: Vec<(f64, f64)> = upper.chain(lower.rev()).collect();
+                    chart.draw_series(std::iter::once(Polygon::new(
+                        outline,
+                        colour.mix(0.2).filled(),
+                    )))?;
+                }
+                // Width 1, since plotters draws near-vertical wide strokes with spikes.
                 chart.draw_series(LineSeries::new(
                     x.iter().zip(r).map(|(&x, &(m, _))| (x, m)),
                     colour.stroke_width(1),
@@ -511,10 +441,12 @@ impl Still for Bands<'_> {
         let font = (FONT, 15).into_font();
         for (i, (label, _)) in bands.iter().enumerate() {
             let x = 20 + 300 * i as i32;
-            legend.draw(&Rectangle::new(
-                [(x, 18), (x + 24, 32)],
-                palette(i + 4).mix(0.35).filled(),
-            ))?;
+            if self.over_seeds {
+                legend.draw(&Rectangle::new(
+                    [(x, 18), (x + 24, 32)],
+                    palette(i + 4).mix(0.35).filled(),
+                ))?;
+            }
             legend.draw(&PathElement::new(
                 [(x, 25), (x + 24, 25)],
                 palette(i + 4).stroke_width(3),
