@@ -726,6 +726,16 @@ mod tests {
     use super::*;
     use crate::experiment::overrides::merge;
 
+    /// A shipped grid file over the defaults, as `coopmerge ablation --config` reads it, checked.
+    fn shipped(text: &str) -> AblationConfig {
+        let file: toml::Table = toml::from_str(text).unwrap();
+        let mut tree = toml::Value::try_from(AblationConfig::default()).unwrap();
+        merge(&mut tree, toml::Value::Table(file));
+        let cfg: AblationConfig = tree.try_into().unwrap();
+        cfg.validate().unwrap();
+        cfg
+    }
+
     #[test]
     fn questions_pair_the_cells_the_grid_is_about() {
         let c = |algo, obs| Cell { algo, obs };
@@ -757,12 +767,7 @@ mod tests {
 
     #[test]
     fn shipped_uniform_config_gives_the_grid_filter_to_its_belief_cells_only() {
-        let text = include_str!("../../configs/belief-vs-memory-uniform.toml");
-        let file: toml::Table = toml::from_str(text).unwrap();
-        let mut tree = toml::Value::try_from(AblationConfig::default()).unwrap();
-        merge(&mut tree, toml::Value::Table(file));
-        let cfg: AblationConfig = tree.try_into().unwrap();
-        cfg.validate().unwrap();
+        let cfg = shipped(include_str!("../../configs/belief-vs-memory-uniform.toml"));
         assert_eq!(cfg.ablation.cells.len(), 15);
         for &cell in &cfg.ablation.cells {
             let run = cfg.run_config(cell, 0).unwrap();
@@ -781,12 +786,7 @@ mod tests {
 
     #[test]
     fn shipped_belief_vs_memory_config_is_valid() {
-        let text = include_str!("../../configs/belief-vs-memory.toml");
-        let file: toml::Table = toml::from_str(text).unwrap();
-        let mut tree = toml::Value::try_from(AblationConfig::default()).unwrap();
-        merge(&mut tree, toml::Value::Table(file));
-        let cfg: AblationConfig = tree.try_into().unwrap();
-        cfg.validate().unwrap();
+        let cfg = shipped(include_str!("../../configs/belief-vs-memory.toml"));
         // Five learners x three inputs, ten seeds (issue 30).
         assert_eq!(cfg.ablation.cells.len(), 15);
         assert!(cfg.ablation.seeds.len() >= 10);
