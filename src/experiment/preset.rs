@@ -7,7 +7,6 @@
 //! A preset sets its scenario keys after a `--config` file and before `--set`, as a typed flag
 //! does, for `train`, `eval`, `reproduce` and `ablation` alike.
 
-use super::error::{Context, Result};
 use crate::model::config::ScenarioConfig;
 use serde::{Deserialize, Serialize};
 
@@ -29,18 +28,6 @@ impl Preset {
             Preset::Paper => "paper",
             Preset::PaperV15 => "paper-v15",
         }
-    }
-
-    pub fn parse(name: &str) -> Result<Self> {
-        Preset::ALL
-            .into_iter()
-            .find(|p| p.name() == name)
-            .with_context(|| {
-                format!(
-                    "unknown preset `{name}`; expected one of {}",
-                    Preset::ALL.map(|p| p.name()).join(", ")
-                )
-            })
     }
 
     /// (main-lane start speed mean, standard deviation), m/s.
@@ -95,10 +82,14 @@ mod tests {
 
     #[test]
     fn names_round_trip_and_unknown_ones_are_refused() {
+        // The flags read presets by their serde names (`enum_of`, the CLI's `enum_arg`).
+        use crate::experiment::env_args::enum_of;
         for p in Preset::ALL {
-            assert_eq!(Preset::parse(p.name()).unwrap(), p);
+            assert_eq!(enum_of::<Preset>("preset", p.name()).unwrap(), p);
         }
-        let e = Preset::parse("paper-v5").unwrap_err().to_string();
+        let e = enum_of::<Preset>("preset", "paper-v5")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("paper-v15"), "{e}");
     }
 
