@@ -35,7 +35,7 @@ fn decision(c: &mut Criterion) {
         ),
     ] {
         let mut planner =
-            Dpw::new(MergeModel { cfg: cfg.clone() }, DpwConfig::default()).expect("defaults");
+            Dpw::new(MergeModel::new(cfg.clone()), DpwConfig::default()).expect("defaults");
         let mut rng = stream(4, 0, Domain::Policy);
         let models: Vec<Scenario> = roots.iter().map(|s| assumption.model_of(s)).collect();
         let mut k = 0;
@@ -46,7 +46,7 @@ fn decision(c: &mut Criterion) {
             })
         });
     }
-    let model = MergeModel { cfg: cfg.clone() };
+    let model = MergeModel::new(cfg.clone());
     let mut rng = stream(5, 0, Domain::Policy);
     let mut k = 0;
     g.bench_function("model_step", |b| {

@@ -271,6 +271,33 @@ impl Belief {
         }
     }
 
+    /// A cooperation level of car `k` drawn from the belief (one uniform draw): 1 with
+    /// probability θ, else 0 (binary filter), or a grid level with its posterior weight.
+    pub fn sample_level(&self, k: usize, rng: &mut crate::rng::Rng) -> f64 {
+        use rand::RngExt;
+        let u: f64 = rng.random();
+        match self.kind {
+            FilterKind::Binary => {
+                if u < self.theta[k] {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            FilterKind::Grid => {
+                let mut acc = 0.0;
+                for (c, w) in self.levels.iter().zip(self.posterior(k)) {
+                    acc += w;
+                    if u < acc {
+                        return *c;
+                    }
+                }
+                // Rounding left the weights' sum a hair below u: the last level.
+                *self.levels.last().expect("a grid filter has levels")
+            }
+        }
+    }
+
     /// Update from the transition prev --action--> next (spec 7.3).
     pub fn update(&mut self, prev: &Scenario, action: u8, next: &Scenario, cfg: &ScenarioConfig) {
         self.apply(
@@ -361,5 +388,59 @@ impl Belief {
             }
             BeliefEncoding::None => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn sampled_levels_follow_the_filters_probabilities() {
+        let mut rng = crate::rng::Rng::seed_from_u64(11);
+        const N: usize = 40_000;
+        // Binary filter: c = 1 with probability θ, for θ at, between and near its ends.
+        let mut b = Belief::new(&BeliefConfig::default());
+        let thetas = [0.5, 0.8, 0.05, 0.0, 1.0];
+        b.theta[..thetas.len()].copy_from_slice(&thetas);
+        for (k, &theta) in thetas.iter().enumerate() {
+            let ones = (0..N)
+                .filter(|_| b.sample_level(k, &mut rng) == 1.0)
+                .count();
+            let p = ones as f64 / N as f64;
+            let se = (theta * (1.0 - theta) / N as f64).sqrt();
+            assert!((p - theta).abs() <= 4.0 * se, "θ = {theta}: {p}");
+        }
+        // Grid filter: every level with its posterior weight (Pearson's χ² over the four levels of
+        // positive weight, 3 degrees of freedom, below its 0.999 quantile 16.27).
+        let mut g = Belief::new(&BeliefConfig {
+            filter: FilterKind::Grid,
+            grid_points: 5,
+            ..BeliefConfig::default()
+        });
+        let w = [0.1, 0.0, 0.2, 0.3, 0.4];
+        g.weights[..5].copy_from_slice(&w);
+        let mut counts = [0usize; 5];
+        for _ in 0..N {
+            let c = g.sample_level(0, &mut rng);
+            let j = g
+                .levels()
+                .iter()
+                .position(|&l| l == c)
+                .expect("a grid level");
+            counts[j] += 1;
+        }
+        assert_eq!(counts[1], 0, "a level of weight 0 is never drawn");
+        let chi2: f64 = counts
+            .iter()
+            .zip(&w)
+            .filter(|(_, &w)| w > 0.0)
+            .map(|(&n, &w)| {
+                let e = w * N as f64;
+                (n as f64 - e).powi(2) / e
+            })
+            .sum();
+        assert!(chi2 < 16.27, "χ² = {chi2}: {counts:?}");
     }
 }

@@ -36,6 +36,7 @@ pub mod model;
 pub mod par;
 pub mod plan;
 pub mod rng;
+pub mod shield;
 pub mod vecenv;
 
 pub use model::config::{ScenarioConfig, Traffic};

@@ -1,14 +1,20 @@
 //! The merge scenario as a generative model for the MCTS-DPW planner (coopmerge-algos), with
 //! the reward of the paper's MCTS experiments (spec 10.3: +0.1 for every step that moves the
 //! ego's global x forward, +1 at the goal, else -1 on a collision), and the planning baselines'
-//! model assumptions (spec 10.4).
+//! model assumptions (spec 10.4). Beyond the paper (its Section V): the belief planner's root
+//! sampler (`BeliefSampler`, hidden drivers drawn from the ego's belief at every iteration) and
+//! the Q-network guide of the RL-guided planner (`NetGuide`).
 
+use crate::belief::Belief;
 use crate::model::action::action_of_index;
-use crate::model::config::ScenarioConfig;
+use crate::model::config::{BeliefEncoding, DesiredSpeed, ScenarioConfig};
 use crate::model::geometry::global_pose;
+use crate::model::observation::OBS_DIM;
 use crate::model::scenario::Scenario;
-use coopmerge_algos::mcts::GenerativeModel;
+use coopmerge_algos::mcts::{GenerativeModel, Guide, RootSampler};
+use coopmerge_algos::mlp::Mlp;
 use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
 
 /// Progress bonus per step of forward motion (spec 10.3).
 pub const PROGRESS_REWARD: f64 = 0.1;
@@ -24,6 +30,9 @@ pub enum Assumption {
         level: f64,
         true_desired_speed: bool,
     },
+    /// every iteration draws each car's cooperation level from the ego's belief and its desired
+    /// speed from the scenario's distribution (belief MCTS, `BeliefSampler`)
+    Belief,
 }
 
 /// The default C-IDM desired speed the reference's assumed-c planners used, m/s.
@@ -49,9 +58,33 @@ impl Assumption {
     }
 }
 
+/// Which reward the planner's tree backs up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlannerReward {
+    /// the paper's MCTS experiments: +0.1 per step of forward motion, +1 at the goal, -1 on a
+    /// collision (spec 10.3)
+    #[default]
+    Progress,
+    /// merge-v0's own reward (+1 goal, -1 collision, nothing else; spec 4): the return a
+    /// Q-network guide was trained to predict, so that tree and guide add values of one kind
+    Env,
+}
+
 /// `merge-v0` for the planner: states are scenarios (hidden drivers included), actions 0..7.
 pub struct MergeModel {
     pub cfg: ScenarioConfig,
+    pub reward: PlannerReward,
+}
+
+impl MergeModel {
+    /// The paper's planner model: the progress reward of spec 10.3.
+    pub fn new(cfg: ScenarioConfig) -> Self {
+        MergeModel {
+            cfg,
+            reward: PlannerReward::Progress,
+        }
+    }
 }
 
 impl GenerativeModel for MergeModel {
@@ -72,6 +105,9 @@ impl GenerativeModel for MergeModel {
     }
 
     fn step_in_place(&self, next: &mut Scenario, a: usize, _rng: &mut Xoshiro256PlusPlus) -> f64 {
+        if self.reward == PlannerReward::Env {
+            return next.step(action_of_index(a), &self.cfg).reward;
+        }
         let x0 = global_pose(next.ego.lane, next.ego.s).0;
         let o = next.step(action_of_index(a), &self.cfg);
         let x1 = global_pose(next.ego.lane, next.ego.s).0;
@@ -84,5 +120,52 @@ impl GenerativeModel for MergeModel {
             0.0
         };
         progress + terminal
+    }
+}
+
+/// Belief MCTS's root sampler: the observed scene with every car's hidden cooperation level
+/// drawn from the ego's belief (binary filter: c = 1 with probability θ, else 0; grid filter:
+/// a level from its posterior) and its desired speed from the scenario's distribution (the
+/// filter does not track desired speeds).
+pub struct BeliefSampler<'a> {
+    pub belief: &'a Belief,
+    pub desired_speed: DesiredSpeed,
+}
+
+impl RootSampler<Scenario> for BeliefSampler<'_> {
+    fn sample(&mut self, root: &Scenario, rng: &mut Xoshiro256PlusPlus) -> Scenario {
+        let mut s = *root;
+        for k in 0..s.n_cars() {
+            s.cooperation[k] = self.belief.sample_level(k, rng);
+            s.desired_speed[k] = self.desired_speed.sample(rng);
+        }
+        s
+    }
+}
+
+/// A feed-forward Q-network as the guide of the search, fed the observation it was trained on
+/// at every tree state: plain (cooperation slots 0), FO (`observe_cooperation`: the tree
+/// state's levels, true or sampled) or belief (`belief`: the ego's belief at the root, written
+/// for the tree state's neighbours; the filter is not run inside the tree).
+pub struct NetGuide<'a> {
+    pub net: &'a Mlp,
+    pub observe_cooperation: bool,
+    /// the root's belief and its encoding (a belief observation only)
+    pub belief: Option<(&'a Belief, BeliefEncoding)>,
+}
+
+impl Guide<Scenario> for NetGuide<'_> {
+    fn q_values(&mut self, s: &Scenario, q: &mut [f64]) {
+        let mut obs = [0.0f32; OBS_DIM];
+        s.observe(self.observe_cooperation, &mut obs);
+        if let Some((b, encoding)) = self.belief {
+            b.encode(s, encoding, &mut obs);
+        }
+        let x = obs.map(f64::from);
+        let out = self
+            .net
+            .forward(&x)
+            .expect("MergeNet::new checked the network's 15 inputs");
+        q.copy_from_slice(&out);
     }
 }

@@ -10,9 +10,7 @@ use rand::SeedableRng;
 
 #[test]
 fn mcts_reward_spec_10_3() {
-    let m = MergeModel {
-        cfg: ScenarioConfig::default(),
-    };
+    let m = MergeModel::new(ScenarioConfig::default());
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(0);
     // Forward motion on the ramp: the progress bonus only.
     let sc = Scenario::with_cars(
@@ -97,7 +95,7 @@ fn baseline_assumptions_spec_10_4() {
 fn step_in_place_is_step() {
     use coopmerge::rng::{stream, Domain};
     let cfg = ScenarioConfig::default();
-    let m = MergeModel { cfg: cfg.clone() };
+    let m = MergeModel::new(cfg.clone());
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
     for e in 0..50 {
         let mut a = Scenario::sample(&cfg, &mut stream(8, e, Domain::Scenario));

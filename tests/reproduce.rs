@@ -143,6 +143,46 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     assert_eq!(rows[6]["seeds"], serde_json::json!([0, 1]));
     assert_eq!(rows[0]["interval"], "episodes");
 
+    // --extended adds the rows beyond the paper to the same directory, reusing every stage:
+    // belief MCTS once, the guided planner and both shielded networks per seed.
+    let ext = reproduce(&out, &["--seeds", "2", "--extended"]);
+    assert!(
+        ext.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ext.stderr)
+    );
+    let err = String::from_utf8_lossy(&ext.stderr);
+    assert_eq!(err.matches("finished earlier, kept").count(), 16, "{err}");
+    for f in [
+        "eval/mcts-belief.json",
+        "eval/mcts-guided-seed1.json",
+        "eval/rl-shield-seed0.json",
+        "eval/belief-rl-shield-seed1.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
+    assert_eq!(
+        names[7..],
+        [
+            "mcts-belief",
+            "mcts-guided",
+            "rl-shield",
+            "belief-rl-shield"
+        ]
+    );
+    assert!(rows[7]["paper_avg_steps"].is_null());
+    assert_eq!(rows[8]["seeds"], serde_json::json!([0, 1]));
+    assert!(rows[10]["shield_replaced_pct"].as_f64().is_some());
+    assert!(rows[6]["shield_replaced_pct"].is_null());
+    // The fit still covers the paper's 21 numbers only.
+    assert_eq!(json["fit"]["total"]["terms"], 21);
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| Belief RL + shield |") && md.contains("the shield replaced"));
+
     // render --run draws an evaluation episode of the run.
     let svg = dir.path().join("e.svg");
     ok(&[

@@ -75,14 +75,19 @@ def evaluate(
     belief: str | None = None,
     config: Mapping[str, Any] | PathLike | None = None,
     planner: Mapping[str, Any] | None = None,
+    shield: bool | Mapping[str, Any] | None = None,
     verbose: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a policy on seeded episodes with the paper's metrics, as `coopmerge eval`.
 
-    `policy` is "keep", "random", a planner ("mcts-fo", "mcts-c0", "mcts-c0.5", "mcts-c1") or
-    a Q-network file (`policy.safetensors` of a run). Episode e starts from stream (seed, e),
-    whatever the threads. Returns the summary `coopmerge eval --json` prints (collision,
-    time-out and goal rates with 95 % intervals, steps, ...).
+    `policy` is "keep", "random", a planner ("mcts-fo", "mcts-c0", "mcts-c0.5", "mcts-c1",
+    belief MCTS "mcts-belief", or "mcts-guided" / "mcts-belief-guided" with
+    `planner={"guide": PATH}`) or a Q-network file (`policy.safetensors` of a run). `shield`
+    puts the safety shield around it: True for its defaults, or a dict of its settings
+    ({"kind": "hypotheses" | "worst-case" | "reference", "horizon": 6, ...}). Episode e starts
+    from stream (seed, e), whatever the threads. Returns the summary `coopmerge eval --json`
+    prints (collision, time-out and goal rates with 95 % intervals, steps, the shield's
+    decisions, ...).
     """
     request: dict[str, Any] = {
         "policy": os.fspath(policy),
@@ -93,6 +98,8 @@ def evaluate(
     }
     if planner is not None:
         request["planner"] = dict(planner)
+    if shield:
+        request["shield"] = {} if shield is True else dict(shield)
     report = _coopmerge.evaluate_json(json.dumps(request), scenario_json(config), traffic, belief, verbose)
     return json.loads(report)
 

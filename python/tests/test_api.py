@@ -3,6 +3,9 @@ what the CLI prints, as dicts."""
 
 import json
 import os
+from pathlib import Path
+
+import pytest
 
 import coopmerge
 from conftest import run_cli
@@ -13,6 +16,22 @@ def test_evaluate_returns_what_coopmerge_eval_prints():
     cli = json.loads(run_cli("eval", "--policy", "random", "--episodes", "40", "--seed", "3", "--traffic", "mixed", "--json"))
     assert ours == cli
     assert ours["episodes"] == 40 and ours["min_cars"] == 5
+
+
+def test_the_planners_beyond_the_paper_and_the_shield_evaluate_as_the_cli_does():
+    net = str(Path(__file__).resolve().parents[2] / "assets/reference/policy_false.safetensors")
+    planner = {"iterations": 10, "depth": 8, "guide": net}
+    ours = coopmerge.evaluate("mcts-guided", episodes=4, seed=1, planner=planner)
+    cli = json.loads(run_cli("eval", "--policy", "mcts-guided", "--guide", net, "--iterations", "10",
+                             "--depth", "8", "--episodes", "4", "--seed", "1", "--json"))
+    assert ours == cli
+    shielded = coopmerge.evaluate(net, episodes=6, seed=2, shield={"kind": "worst-case", "horizon": 3})
+    cli = json.loads(run_cli("eval", "--policy", net, "--episodes", "6", "--seed", "2", "--shield",
+                             "--shield-kind", "worst-case", "--shield-horizon", "3", "--json"))
+    assert shielded == cli
+    assert shielded["shield"]["kind"] == "worst-case" and "shield_replaced_pct" in shielded
+    with pytest.raises(ValueError, match="shield.horizon"):
+        coopmerge.evaluate(net, episodes=1, shield={"horizon": 0})
 
 
 def test_train_runs_a_tiny_pqn_and_its_policy_evaluates(tmp_path):

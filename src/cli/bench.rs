@@ -23,8 +23,12 @@ pub struct BenchArgs {
 enum BenchWhat {
     /// Vectorized env throughput (random actions, same-step autoreset with burn-in)
     Env(EnvBench),
-    /// MCTS-DPW decisions per second on dense traffic (MCTS (FO), 100 iterations, depth 40)
+    /// Planner decisions per second on dense traffic (MCTS (FO) by default, 100 iterations,
+    /// depth 40; --policy names another planner, --shield adds the shield)
     Mcts(MctsBench),
+    /// The safety shield's look-ahead: time per decision, along episodes that keep their
+    /// acceleration through the merge
+    Shield(ShieldBench),
     /// Time of one learner update (DQN over an MLP, or DRQN over the LSTM) on a backend
     Update(UpdateBench),
     /// The whole training loop (acting, env stepping, storing, updates) on merge-v0
@@ -124,6 +128,34 @@ struct MctsBench {
     /// worker threads (each plans its own episodes)
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// the planner: mcts-fo, mcts-cX, mcts-belief, mcts-guided or mcts-belief-guided
+    #[arg(long, default_value = "mcts-fo")]
+    policy: String,
+    /// the guided planners' Q-network (feed-forward safetensors)
+    #[arg(long, value_name = "PATH")]
+    guide: Option<String>,
+    #[command(flatten)]
+    obs: super::ObsArg,
+    /// put the default safety shield around the planner
+    #[arg(long)]
+    shield: bool,
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ShieldBench {
+    /// decisions to time
+    #[arg(long, default_value_t = 20000)]
+    decisions: usize,
+    /// the look-ahead
+    #[arg(long, value_parser = enum_arg::<coopmerge::shield::ShieldKind>, default_value = "hypotheses", value_name = "hypotheses|worst-case|reference")]
+    kind: coopmerge::shield::ShieldKind,
+    /// the look-ahead's horizon, decisions
+    #[arg(long, default_value_t = coopmerge::shield::ShieldConfig::default().horizon)]
+    horizon: u32,
     #[command(flatten)]
     scenario: ScenarioArgs,
     #[arg(long)]
@@ -177,6 +209,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     match a.what {
         BenchWhat::Env(b) => env(b),
         BenchWhat::Mcts(b) => mcts(b),
+        BenchWhat::Shield(b) => shield(b),
         BenchWhat::Update(b) => update(b),
         BenchWhat::Train(b) => train(b),
     }
@@ -313,42 +346,38 @@ fn env(b: EnvBench) -> Result<()> {
 }
 
 fn mcts(b: MctsBench) -> Result<()> {
-    use coopmerge::model::scenario::Scenario;
-    use coopmerge::plan::MergeModel;
-    use coopmerge_algos::mcts::{Dpw, DpwConfig};
+    use coopmerge::experiment::eval::{decision_times, Policy};
+    use coopmerge::experiment::policy::{policy_by_name, ObsMode, PlannerOptions};
     use rayon::prelude::*;
     anyhow::ensure!(
         b.decisions > 0 && coopmerge::par::threads_ok(b.threads),
         "--decisions must be at least 1, --threads in 1..={}",
         coopmerge::par::MAX_THREADS
     );
-    let cfg = b.scenario.resolve()?;
-    let per_thread = b.decisions.div_ceil(b.threads);
-    let dpw = DpwConfig {
+    anyhow::ensure!(
+        b.policy.starts_with("mcts-"),
+        "--policy {}: bench mcts times planners (mcts-...)",
+        b.policy
+    );
+    let mut cfg = b.scenario.resolve()?;
+    let obs = b.obs.obs.unwrap_or(ObsMode::Plain);
+    obs.apply(&mut cfg);
+    let planner = PlannerOptions {
         iterations: b.iterations,
         depth: b.depth,
-        ..DpwConfig::default()
+        guide: b.guide.clone(),
+        guide_obs: obs,
+        ..PlannerOptions::default()
     };
-    dpw.validate()?;
-    // Each worker plans along its own seeded episodes and reports its decision times.
-    let work = |w: usize| -> Vec<f64> {
-        let mut planner =
-            Dpw::new(MergeModel { cfg: cfg.clone() }, dpw.clone()).expect("validated above");
-        let mut env_rng = stream(1, w as u64, Domain::Scenario);
-        let mut rng = stream(1, w as u64, Domain::Policy);
-        let mut sc = Scenario::sample(&cfg, &mut env_rng);
-        let mut times = Vec::with_capacity(per_thread);
-        while times.len() < per_thread {
-            let t0 = Instant::now();
-            let (a, _) = planner.plan(&sc, &mut rng);
-            times.push(t0.elapsed().as_secs_f64());
-            let o = sc.step(coopmerge::model::action::action_of_index(a), &cfg);
-            if o.terminated || o.truncated {
-                sc = Scenario::sample(&cfg, &mut env_rng);
-            }
-        }
-        times
-    };
+    let mut policy = policy_by_name(&b.policy, &planner)?;
+    if b.shield {
+        policy = Policy::shielded(policy, Default::default())?;
+    }
+    let per_thread = b.decisions.div_ceil(b.threads);
+    // Each worker plans along its own episodes (seed 1, episodes 1000·w on) and reports its
+    // decision times.
+    let work =
+        |w: usize| -> Vec<f64> { decision_times(&cfg, &policy, per_thread, 1, 1000 * w as u64) };
     let start = Instant::now();
     let mut times: Vec<f64> = match Par::threads(b.threads).pool() {
         Some(pool) => pool.install(|| (0..b.threads).into_par_iter().flat_map(work).collect()),
@@ -357,15 +386,64 @@ fn mcts(b: MctsBench) -> Result<()> {
     let seconds = start.elapsed().as_secs_f64();
     times.sort_by(f64::total_cmp);
     let median_ms = 1e3 * times[times.len() / 2];
+    let p90_ms = 1e3 * times[(times.len() * 9 / 10).min(times.len() - 1)];
     let report = serde_json::json!({
+        "policy": b.policy, "shield": b.shield,
         "decisions": times.len(), "threads": b.threads, "iterations": b.iterations, "depth": b.depth,
         "seconds": seconds, "decisions_per_s": times.len() as f64 / seconds, "median_decision_ms": median_ms,
+        "p90_decision_ms": p90_ms,
         "machine": coopmerge::experiment::machine_info(),
     });
     if b.json {
         println!("{report}");
     } else {
-        println!("{} decisions in {seconds:.2} s on {} thread(s): {:.0} decisions/s, median {median_ms:.3} ms", times.len(), b.threads, times.len() as f64 / seconds);
+        println!("{}: {} decisions in {seconds:.2} s on {} thread(s): {:.0} decisions/s, median {median_ms:.3} ms, p90 {p90_ms:.3} ms", b.policy, times.len(), b.threads, times.len() as f64 / seconds);
+    }
+    Ok(())
+}
+
+fn shield(b: ShieldBench) -> Result<()> {
+    use coopmerge::model::action::KEEP;
+    use coopmerge::model::scenario::Scenario;
+    use coopmerge::shield::{assess, ShieldConfig};
+    anyhow::ensure!(b.decisions > 0, "--decisions must be at least 1");
+    let cfg = b.scenario.resolve()?;
+    let shield = ShieldConfig {
+        kind: b.kind,
+        horizon: b.horizon,
+        ..ShieldConfig::default()
+    };
+    shield.validate().map_err(anyhow::Error::msg)?;
+    let mut env_rng = stream(1, 0, Domain::Scenario);
+    let mut sc = Scenario::sample(&cfg, &mut env_rng);
+    let mut times = Vec::with_capacity(b.decisions);
+    let mut unsafe_actions = 0usize;
+    let start = Instant::now();
+    while times.len() < b.decisions {
+        let t0 = Instant::now();
+        let v = std::hint::black_box(assess(&sc, &cfg, &shield, None));
+        times.push(t0.elapsed().as_secs_f64());
+        unsafe_actions += v.iter().filter(|x| x.is_some()).count();
+        let o = sc.step(KEEP, &cfg);
+        if o.terminated || o.truncated {
+            sc = Scenario::sample(&cfg, &mut env_rng);
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    times.sort_by(f64::total_cmp);
+    let median_us = 1e6 * times[times.len() / 2];
+    let mean_us = 1e6 * times.iter().sum::<f64>() / times.len() as f64;
+    let p90_us = 1e6 * times[(times.len() * 9 / 10).min(times.len() - 1)];
+    let report = serde_json::json!({
+        "kind": b.kind, "horizon": b.horizon, "decisions": times.len(), "seconds": seconds,
+        "median_decision_us": median_us, "mean_decision_us": mean_us, "p90_decision_us": p90_us,
+        "unsafe_action_share": unsafe_actions as f64 / (7 * times.len()) as f64,
+        "machine": coopmerge::experiment::machine_info(),
+    });
+    if b.json {
+        println!("{report}");
+    } else {
+        println!("shield {:?}, horizon {}: {} decisions, median {median_us:.1} µs, mean {mean_us:.1} µs, p90 {p90_us:.1} µs per decision", b.kind, b.horizon, times.len());
     }
     Ok(())
 }

@@ -2,16 +2,19 @@
 //! `coopmerge::experiment::evaluate`.
 
 use super::progress::Console;
-use super::{ObsArg, ScenarioArgs};
+use super::{enum_arg, ObsArg, ScenarioArgs};
 use anyhow::Result;
 use clap::Args;
 use coopmerge::experiment::evaluate::{evaluate, EvalRequest};
 use coopmerge::experiment::policy::{ObsMode, PlannerOptions};
+use coopmerge::plan::PlannerReward;
+use coopmerge::shield::{ShieldConfig, ShieldKind};
 
 #[derive(Args)]
 pub struct EvalArgs {
     /// policy to evaluate: `keep`, `random`, a planner `mcts-fo`, `mcts-c0`, `mcts-c0.5`,
-    /// `mcts-c1`, or a Q-network file (safetensors, tensors l1.weight [out, in], l1.bias, l2.*,
+    /// `mcts-c1`, belief MCTS `mcts-belief`, the RL-guided planners `mcts-guided` and
+    /// `mcts-belief-guided` (with --guide), or a Q-network file (safetensors, tensors l1.weight [out, in], l1.bias, l2.*,
     /// ... in float32, with lstm.weight_ih, lstm.weight_hh, lstm.bias first for a recurrent
     /// network), acted on greedily
     #[arg(long)]
@@ -29,6 +32,37 @@ pub struct EvalArgs {
     /// assumed-c planners use the true desired speeds instead of the reference's 15 m/s
     #[arg(long)]
     assume_true_desired_speed: bool,
+    /// the Q-network (feed-forward safetensors) that guides mcts-guided and
+    /// mcts-belief-guided; it observes what --obs says (mcts-guided keeps one successor per
+    /// action: the true model is deterministic)
+    #[arg(long, value_name = "PATH")]
+    guide: Option<String>,
+    /// the guided planners' PUCT exploration constant
+    #[arg(long, default_value_t = 1.0)]
+    guide_exploration: f64,
+    /// the guided planners' prior temperature (softmax of Q / T), reward units
+    #[arg(long, default_value_t = 0.1)]
+    guide_temperature: f64,
+    /// the reward the planner's tree backs up: progress (spec 10.3) or env (merge-v0's own);
+    /// default: progress for the paper's planners, env for the guided ones
+    #[arg(long, value_parser = enum_arg::<PlannerReward>, value_name = "progress|env")]
+    planner_reward: Option<PlannerReward>,
+    /// put the safety shield around the policy (masks actions whose look-ahead can collide)
+    #[arg(long)]
+    shield: bool,
+    /// the shield's look-ahead: hypotheses (k steps of the exact dynamics under three joint
+    /// hypotheses on the hidden drivers), worst-case (k steps, cars at any C-IDM
+    /// acceleration) or reference (the reference's one-step constant-velocity check, spec 3.2,
+    /// fixed)
+    #[arg(long, value_parser = enum_arg::<ShieldKind>, value_name = "hypotheses|worst-case|reference", requires = "shield")]
+    shield_kind: Option<ShieldKind>,
+    /// the look-ahead's horizon, decisions
+    #[arg(long, requires = "shield")]
+    shield_horizon: Option<u32>,
+    /// the hypotheses look-ahead ignores the ego's filter (every car's level at both ends of
+    /// its range)
+    #[arg(long, requires = "shield")]
+    shield_ignore_belief: bool,
     #[command(flatten)]
     obs: ObsArg,
     #[command(flatten)]
@@ -57,10 +91,24 @@ pub fn run(a: EvalArgs) -> Result<()> {
             depth: a.depth,
             budget_ms: a.budget_ms,
             assume_true_desired_speed: a.assume_true_desired_speed,
+            guide: a.guide.clone(),
+            guide_exploration: a.guide_exploration,
+            guide_temperature: a.guide_temperature,
+            reward: a.planner_reward,
+            ..PlannerOptions::default()
         },
         episodes: a.episodes,
         seed: a.seed,
         threads: a.threads,
+        shield: a.shield.then(|| {
+            let d = ShieldConfig::default();
+            ShieldConfig {
+                kind: a.shield_kind.unwrap_or(d.kind),
+                horizon: a.shield_horizon.unwrap_or(d.horizon),
+                use_belief: !a.shield_ignore_belief,
+                ..d
+            }
+        }),
     };
     let start = std::time::Instant::now();
     let r = evaluate(&cfg, &req, &Console)?;
@@ -88,6 +136,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
             s.avg_steps_success,
             s.avg_steps_success_ci95,
         );
+        if let (Some(r), Some(n)) = (s.shield_replaced_pct, s.shield_none_safe) {
+            println!("shield: replaced {r:.2} % of the actions; no safe action at {n} decisions");
+        }
     }
     eprintln!(
         "evaluated {} episodes in {:.2} s",

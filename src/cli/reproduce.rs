@@ -22,6 +22,10 @@ pub struct ReproduceArgs {
     /// the reduced budget of the config's [quick] table (about a minute), for a first look
     #[arg(long)]
     quick: bool,
+    /// add the rows beyond the paper (reproduce.extended): belief MCTS, MCTS guided by the
+    /// belief-RL network, and RL and belief RL behind the safety shield
+    #[arg(long)]
+    extended: bool,
     /// scenario preset: paper (main-lane start speeds N(5, 1) m/s, the reference code's) or
     /// paper-v15 (N(15, 1), those its pretrained networks were trained with); applied after
     /// --config, before --set (docs/scenario.md); the default is
@@ -50,6 +54,9 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     ];
     let mut values = a.preset.map(Preset::values).unwrap_or_default();
     values.extend(flags.into_iter().flatten().collect::<Result<Vec<_>>>()?);
+    if a.extended {
+        values.push(("reproduce.extended", toml::Value::Boolean(true)));
+    }
     let sources = Sources {
         file: a.config.as_deref(),
         values,

@@ -1,20 +1,23 @@
 //! Evaluation of a policy over seeded episodes with the paper's metrics (spec 11.4): collision
 //! (the episode ended in a collision), time-out (n_steps >= the time limit), mean steps over all
 //! episodes, with Wilson intervals for rates and t intervals for means. Episode e starts from
-//! stream (seed, e), so the result is the same for any thread count.
+//! stream (seed, e), so the result is the same for any thread count. A policy is a baseline, a
+//! network, a planner (the paper's, belief MCTS, RL-guided MCTS) or any of them behind the
+//! safety shield (`crate::shield`), whose decisions are counted.
 
 use super::error::{ExperimentError, Result};
 use crate::belief::Belief;
-use crate::model::action::{action_of_index, KEEP, N_ACTIONS};
-use crate::model::config::{ScenarioConfig, MAX_CARS};
+use crate::experiment::policy::ObsMode;
+use crate::model::action::{action_of_index, index_of_action, KEEP, N_ACTIONS};
+use crate::model::config::{BeliefConfig, ScenarioConfig, MAX_CARS};
 use crate::model::observation::{neighbours_sorted, OBS_DIM};
 use crate::model::scenario::Scenario;
 use crate::par::Par;
-use crate::plan::Assumption;
-use crate::plan::MergeModel;
+use crate::plan::{Assumption, BeliefSampler, MergeModel, NetGuide, PlannerReward};
 use crate::rng::{stream, Domain};
+use crate::shield::{self, Decision, ShieldConfig};
 use coopmerge_algos::lstm::RecurrentQNet;
-use coopmerge_algos::mcts::{Dpw, DpwConfig};
+use coopmerge_algos::mcts::{Dpw, DpwConfig, FixedRoot, GuideConfig};
 use coopmerge_algos::mlp::Mlp;
 use coopmerge_algos::stats::{mean_interval, wilson_interval, Z95};
 use rand::RngExt;
@@ -35,8 +38,40 @@ pub enum Policy {
     /// greedy in the Q-values of a recurrent network whose LSTM state starts at zero each
     /// episode and advances with every decision (DRQN)
     Recurrent(MergeNet<RecurrentQNet>),
-    /// MCTS-DPW on the merge model under a driver assumption (spec 10)
+    /// MCTS-DPW on the merge model under a driver assumption (spec 10), optionally guided by
+    /// a Q-network
     Planner(PlannerPolicy),
+    /// another policy behind the safety shield (`crate::shield`); built with `Policy::shielded`
+    Shielded(Box<Policy>, ShieldConfig),
+}
+
+impl Policy {
+    /// `inner` behind the shield `cfg`, checked (a shield around a shielded policy is refused).
+    pub fn shielded(inner: Policy, cfg: ShieldConfig) -> Result<Policy> {
+        cfg.validate().map_err(ExperimentError::Invalid)?;
+        if matches!(inner, Policy::Shielded(..)) {
+            return Err(ExperimentError::Invalid(
+                "the policy is already shielded".into(),
+            ));
+        }
+        Ok(Policy::Shielded(Box::new(inner), cfg))
+    }
+
+    /// The policy reads the ego's belief (belief MCTS, or a guide fed the belief), so an
+    /// episode runs a filter even where the scenario has no `[belief]` table.
+    pub fn needs_belief(&self) -> bool {
+        match self {
+            Policy::Planner(p) => {
+                p.assumption == Assumption::Belief
+                    || p.guide.as_ref().is_some_and(|g| g.obs == ObsMode::Belief)
+            }
+            Policy::Shielded(inner, s) => {
+                inner.needs_belief()
+                    || (s.use_belief && s.kind == crate::shield::ShieldKind::Hypotheses)
+            }
+            _ => false,
+        }
+    }
 }
 
 /// A Q-network checked to map merge-v0's 15 observations to its 7 actions.
@@ -87,12 +122,23 @@ fn check_shape(inputs: usize, outputs: usize) -> Result<()> {
     }
 }
 
-/// A planner: MCTS-DPW settings that `DpwConfig::validate` accepts, and the driver assumption
-/// its model of the scene makes.
+/// A planner: MCTS-DPW settings that `DpwConfig::validate` accepts, the driver assumption its
+/// model of the scene makes, the reward its tree backs up, and an optional Q-network guide.
 #[derive(Debug, Clone)]
 pub struct PlannerPolicy {
     assumption: Assumption,
     dpw: DpwConfig,
+    reward: PlannerReward,
+    guide: Option<GuideSpec>,
+}
+
+/// The Q-network that guides a planner (RL-guided MCTS), what it observes, and how it enters
+/// the search.
+#[derive(Debug, Clone)]
+pub struct GuideSpec {
+    pub net: MergeNet<Mlp>,
+    pub obs: ObsMode,
+    pub cfg: GuideConfig,
 }
 
 impl PlannerPolicy {
@@ -100,7 +146,37 @@ impl PlannerPolicy {
     pub fn new(assumption: Assumption, dpw: DpwConfig) -> Result<Self> {
         dpw.validate()
             .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
-        Ok(PlannerPolicy { assumption, dpw })
+        Ok(PlannerPolicy {
+            assumption,
+            dpw,
+            reward: PlannerReward::Progress,
+            guide: None,
+        })
+    }
+
+    /// This planner guided by `guide` (its settings checked); the tree then backs up merge-v0's
+    /// own reward, the return the network predicts, unless `with_reward` says otherwise.
+    pub fn with_guide(mut self, guide: GuideSpec) -> Result<Self> {
+        guide
+            .cfg
+            .validate()
+            .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        self.guide = Some(guide);
+        self.reward = PlannerReward::Env;
+        Ok(self)
+    }
+
+    pub fn with_reward(mut self, reward: PlannerReward) -> Self {
+        self.reward = reward;
+        self
+    }
+
+    pub fn reward(&self) -> PlannerReward {
+        self.reward
+    }
+
+    pub fn guide(&self) -> Option<&GuideSpec> {
+        self.guide.as_ref()
     }
 
     pub fn assumption(&self) -> &Assumption {
@@ -137,6 +213,17 @@ pub struct EpisodeStats {
     pub timeout: bool,
     pub ret: f64,
     pub filter: FilterStats,
+    /// what the shield did (None: no shield)
+    pub shield: Option<ShieldStats>,
+}
+
+/// A shield's decisions in one episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ShieldStats {
+    /// decisions where the policy's action was unsafe and a safe one replaced it
+    pub replaced: u32,
+    /// decisions where no action was safe (the least unsafe was taken)
+    pub none_safe: u32,
 }
 
 /// Belief-filter accuracy counts: each (step, neighbour car) pair once the car has been one of
@@ -203,6 +290,40 @@ pub fn record_episode(
     (stats, frames)
 }
 
+/// The wall time of each of `decisions` decisions of `policy`, s, taken along episodes
+/// `first_episode, first_episode + 1, ...` of `seed` (what `bench mcts` measures). A decision's
+/// time runs from the previous step's end to this step's end, so it includes the env step and
+/// the filter update (a few µs) besides the policy and the shield.
+pub fn decision_times(
+    cfg: &ScenarioConfig,
+    policy: &Policy,
+    decisions: usize,
+    seed: u64,
+    first_episode: u64,
+) -> Vec<f64> {
+    let mut times = Vec::with_capacity(decisions);
+    let mut e = first_episode;
+    while times.len() < decisions {
+        let mut last = std::time::Instant::now();
+        let sc = episode_start(cfg, seed, e);
+        run_episode_observed(
+            sc,
+            cfg,
+            policy,
+            &mut episode_rng(seed, e),
+            &mut |_, _, _, _| {
+                let now = std::time::Instant::now();
+                if times.len() < decisions {
+                    times.push((now - last).as_secs_f64());
+                }
+                last = now;
+            },
+        );
+        e += 1;
+    }
+    times
+}
+
 /// The initial scene of evaluation episode `e` of `seed`: the same for every policy and
 /// observation mode (the observation options draw nothing), so policies are compared on the
 /// same states.
@@ -237,11 +358,31 @@ fn run_episode_observed(
     on_step: &mut StepObserver,
 ) -> EpisodeStats {
     let mut ret = 0.0;
-    let mut belief = cfg.belief.as_ref().map(Belief::new);
+    // A planner that reads the belief runs the default filter where the scenario has none.
+    let mut belief = cfg.belief.as_ref().map(Belief::new).or_else(|| {
+        policy
+            .needs_belief()
+            .then(|| Belief::new(&BeliefConfig::default()))
+    });
+    let encoding = cfg
+        .belief
+        .as_ref()
+        .map_or(BeliefConfig::default().encoding, |b| b.encoding);
+    let (policy, shield) = match policy {
+        Policy::Shielded(inner, s) => (&**inner, Some(*s)),
+        p => (p, None),
+    };
+    let mut shield_stats = shield.map(|_| ShieldStats::default());
     let mut planner = match policy {
         Policy::Planner(p) => Some(
-            Dpw::new(MergeModel { cfg: cfg.clone() }, p.dpw.clone())
-                .expect("PlannerPolicy::new checked the settings with DpwConfig::validate"),
+            Dpw::new(
+                MergeModel {
+                    cfg: cfg.clone(),
+                    reward: p.reward,
+                },
+                p.dpw.clone(),
+            )
+            .expect("PlannerPolicy::new checked the settings with DpwConfig::validate"),
         ),
         _ => None,
     };
@@ -259,28 +400,81 @@ fn run_episode_observed(
         _ => None,
     };
     loop {
+        // The policy's action, with its Q-values where it has them (the shield's preference).
+        let mut q_values: Option<[f64; N_ACTIONS]> = None;
         let action = match policy {
             Policy::Baseline(BaselinePolicy::Keep) => KEEP,
             Policy::Baseline(BaselinePolicy::Random) => rng.random_range(1..=N_ACTIONS as u8),
             Policy::Network(net) => {
                 let obs = observation(&sc, cfg, belief.as_ref());
                 let x: Vec<f64> = obs.iter().map(|&o| o as f64).collect();
-                action_of_index(
-                    net.greedy(&x)
-                        .expect("MergeNet::new checked the network's 15 inputs"),
-                )
+                let q = net
+                    .forward(&x)
+                    .expect("MergeNet::new checked the network's 15 inputs");
+                let a = coopmerge_algos::argmax::argmax_first(&q);
+                if shield.is_some() {
+                    q_values = Some(std::array::from_fn(|i| q[i]));
+                }
+                action_of_index(a)
             }
             Policy::Recurrent(net) => {
                 let obs = observation(&sc, cfg, belief.as_ref());
                 let (h, c, ws) = recurrent.as_mut().expect("built above");
                 let mut a = [0u8];
                 coopmerge_algos::drqn::Drqn::greedy_step(net, &obs, 1, h, c, ws, &mut a);
+                if shield.is_some() {
+                    let q = ws.q();
+                    q_values = Some(std::array::from_fn(|i| q[i] as f64));
+                }
                 action_of_index(a[0] as usize)
             }
             Policy::Planner(pp) => {
                 let p = planner.as_mut().expect("built above");
-                action_of_index(p.plan(&pp.assumption.model_of(&sc), rng).0)
+                let root = pp.assumption.model_of(&sc);
+                let mut guide = pp.guide.as_ref().map(|g| {
+                    (
+                        NetGuide {
+                            net: &g.net,
+                            observe_cooperation: g.obs == ObsMode::Fo,
+                            belief: belief
+                                .as_ref()
+                                .filter(|_| g.obs == ObsMode::Belief)
+                                .map(|b| (b, encoding)),
+                        },
+                        g.cfg,
+                    )
+                });
+                let guide = guide.as_mut().map(|(g, c)| (g, *c));
+                let a = if pp.assumption == Assumption::Belief {
+                    let mut sampler = BeliefSampler {
+                        belief: belief.as_ref().expect("needs_belief made a filter"),
+                        desired_speed: cfg.desired_speed,
+                    };
+                    p.plan_with(&root, &mut sampler, guide, rng).0
+                } else {
+                    p.plan_with(&root, &mut FixedRoot, guide, rng).0
+                };
+                action_of_index(a)
             }
+            Policy::Shielded(..) => unreachable!("Policy::shielded refuses a nested shield"),
+        };
+        let action = match (&shield, &mut shield_stats) {
+            (Some(sh), Some(stats)) => {
+                let verdict = shield::assess(&sc, cfg, sh, belief.as_ref());
+                let (i, d) = shield::choose(
+                    index_of_action(action),
+                    q_values.as_ref().map(|q| &q[..]),
+                    sc.ego.a,
+                    &verdict,
+                );
+                match d {
+                    Decision::Kept => {}
+                    Decision::Replaced => stats.replaced += 1,
+                    Decision::NoneSafe => stats.none_safe += 1,
+                }
+                action_of_index(i)
+            }
+            _ => action,
         };
         let prev = sc;
         let o = sc.step(action, cfg);
@@ -315,6 +509,7 @@ fn run_episode_observed(
                 timeout: sc.t >= cfg.time_limit,
                 ret,
                 filter,
+                shield: shield_stats,
             };
         }
     }
@@ -345,6 +540,12 @@ pub struct EvalSummary {
     /// belief filter: number of judged pairs
     #[serde(skip_serializing_if = "Option::is_none")]
     pub filter_judged: Option<u64>,
+    /// shield: share of decisions whose action it replaced by a safe one, in %
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield_replaced_pct: Option<f64>,
+    /// shield: decisions where no action was safe
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield_none_safe: Option<u64>,
 }
 
 fn pct_interval(k: usize, n: usize) -> [f64; 2] {
@@ -375,6 +576,11 @@ pub fn summarise(eps: &[EpisodeStats]) -> EvalSummary {
     let correct: u64 = eps.iter().map(|e| e.filter.correct).sum();
     let abs_error: f64 = eps.iter().map(|e| e.filter.abs_error).sum();
     let with_filter = |x: f64| (judged > 0).then_some(x);
+    let shielded: Vec<(u32, ShieldStats)> = eps
+        .iter()
+        .filter_map(|e| e.shield.map(|s| (e.steps, s)))
+        .collect();
+    let decisions: u64 = shielded.iter().map(|(t, _)| *t as u64).sum();
     let pct = |k: usize| {
         if n == 0 {
             f64::NAN
@@ -398,6 +604,12 @@ pub fn summarise(eps: &[EpisodeStats]) -> EvalSummary {
         filter_accuracy_pct: with_filter(100.0 * correct as f64 / judged.max(1) as f64),
         filter_mae: with_filter(abs_error / judged.max(1) as f64),
         filter_judged: (judged > 0).then_some(judged),
+        shield_replaced_pct: (!shielded.is_empty()).then(|| {
+            100.0 * shielded.iter().map(|(_, s)| s.replaced as f64).sum::<f64>()
+                / decisions.max(1) as f64
+        }),
+        shield_none_safe: (!shielded.is_empty())
+            .then(|| shielded.iter().map(|(_, s)| s.none_safe as u64).sum()),
     }
 }
 

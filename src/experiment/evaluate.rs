@@ -26,6 +26,8 @@ pub struct EvalRequest {
     pub seed: u64,
     /// worker threads (results do not depend on it)
     pub threads: usize,
+    /// the safety shield around the policy (none: off)
+    pub shield: Option<crate::shield::ShieldConfig>,
 }
 
 impl Default for EvalRequest {
@@ -37,6 +39,7 @@ impl Default for EvalRequest {
             episodes: 1000,
             seed: 0,
             threads: 1,
+            shield: None,
         }
     }
 }
@@ -52,6 +55,8 @@ pub struct EvalReport {
     pub seed: u64,
     pub min_cars: usize,
     pub max_cars: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shield: Option<crate::shield::ShieldConfig>,
 }
 
 /// Evaluate `req.policy` on `scenario` (with `req.obs` applied).
@@ -70,7 +75,14 @@ pub fn evaluate(
     let mut cfg = scenario.clone();
     req.obs.apply(&mut cfg);
     cfg.validate()?;
-    let policy = policy_by_name(&req.policy, &req.planner)?;
+    let planner = PlannerOptions {
+        guide_obs: req.obs,
+        ..req.planner.clone()
+    };
+    let mut policy = policy_by_name(&req.policy, &planner)?;
+    if let Some(sh) = req.shield {
+        policy = crate::experiment::eval::Policy::shielded(policy, sh)?;
+    }
     let task = obs.task("eval", req.episodes as u64);
     let eps = evaluate_baseline(
         &cfg,
@@ -89,5 +101,6 @@ pub fn evaluate(
         seed: req.seed,
         min_cars: cfg.min_cars,
         max_cars: cfg.max_cars,
+        shield: req.shield,
     })
 }

@@ -38,6 +38,8 @@ pub enum Group {
     /// the reference's pretrained networks, beside the paper's rows but not among them: summed
     /// apart and left out of the total
     Reference,
+    /// rows beyond the paper (`reproduce --extended`): no published number, not in the fit
+    Extended,
 }
 
 /// One row's measurements: the episodes of each run (one run for a planner, one per training
@@ -232,6 +234,7 @@ mod tests {
                 timeout: i < timeouts,
                 ret: 0.0,
                 filter: FilterStats::default(),
+                shield: None,
             })
             .collect()
     }

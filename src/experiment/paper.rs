@@ -2,7 +2,8 @@
 //! labels and published values, and what each one is: a learned policy and its observation, or
 //! an MCTS baseline and its driver assumption (spec 10.4). Two more rows are the reference's
 //! own pretrained networks (`assets/reference/`, spec Appendix B), set beside the paper's RL and
-//! belief-RL rows.
+//! belief-RL rows. Four more go beyond the paper (`reproduce --extended`, its Section V): belief
+//! MCTS, MCTS guided by the belief-RL network, and RL and belief RL behind the safety shield.
 
 use super::error::{Context, Result};
 use super::fit::Group;
@@ -36,6 +37,18 @@ pub enum PolicyId {
     /// belief encoding, spec 7.5; most likely not the network behind the paper's row)
     #[serde(rename = "reference-belief-rl")]
     ReferenceBeliefRl,
+    /// MCTS-DPW with root sampling from the ego's belief (`--policy mcts-belief`)
+    #[serde(rename = "mcts-belief")]
+    MctsBelief,
+    /// the search of MCTS (FO) guided by the trained belief-RL network of the same seed
+    #[serde(rename = "mcts-guided")]
+    MctsGuided,
+    /// the trained RL network behind the safety shield
+    #[serde(rename = "rl-shield")]
+    RlShield,
+    /// the trained belief-RL network behind the safety shield
+    #[serde(rename = "belief-rl-shield")]
+    BeliefRlShield,
 }
 
 /// The reference's RL network, embedded so that a binary outside the repository has it.
@@ -55,16 +68,30 @@ impl PolicyId {
         PolicyId::BeliefRl,
     ];
 
-    /// Every policy `reproduce` knows, in table order: the paper's rows, then the reference
-    /// networks.
-    pub const ALL: [PolicyId; 9] = {
-        let mut all = [PolicyId::ReferenceBeliefRl; 9];
+    /// The rows beyond the paper that `reproduce --extended` adds.
+    pub const EXTENDED: [PolicyId; 4] = [
+        PolicyId::MctsBelief,
+        PolicyId::MctsGuided,
+        PolicyId::RlShield,
+        PolicyId::BeliefRlShield,
+    ];
+
+    /// Every policy `reproduce` knows, in table order: the paper's rows, the reference
+    /// networks, then the rows beyond the paper.
+    pub const ALL: [PolicyId; 13] = {
+        let mut all = [PolicyId::ReferenceBeliefRl; 13];
         let mut i = 0;
         while i < Self::PAPER.len() {
             all[i] = Self::PAPER[i];
             i += 1;
         }
         all[7] = PolicyId::ReferenceRl;
+        all[8] = PolicyId::ReferenceBeliefRl;
+        let mut j = 0;
+        while j < Self::EXTENDED.len() {
+            all[9 + j] = Self::EXTENDED[j];
+            j += 1;
+        }
         all
     };
 
@@ -80,6 +107,10 @@ impl PolicyId {
             PolicyId::BeliefRl => "belief-rl",
             PolicyId::ReferenceRl => "reference-rl",
             PolicyId::ReferenceBeliefRl => "reference-belief-rl",
+            PolicyId::MctsBelief => "mcts-belief",
+            PolicyId::MctsGuided => "mcts-guided",
+            PolicyId::RlShield => "rl-shield",
+            PolicyId::BeliefRlShield => "belief-rl-shield",
         }
     }
 
@@ -107,13 +138,17 @@ impl PolicyId {
             PolicyId::BeliefRl => "Belief RL",
             PolicyId::ReferenceRl => "RL (reference network)",
             PolicyId::ReferenceBeliefRl => "Belief RL (reference network)",
+            PolicyId::MctsBelief => "Belief MCTS",
+            PolicyId::MctsGuided => "RL-guided MCTS",
+            PolicyId::RlShield => "RL + shield",
+            PolicyId::BeliefRlShield => "Belief RL + shield",
         }
     }
 
     /// The paper's (collisions %, steps, time-outs %): `scripts/results.csv`, spec 11.1. A
-    /// reference network is set beside the row of its kind.
-    pub fn paper(self) -> [f64; 3] {
-        match self {
+    /// reference network is set beside the row of its kind; a row beyond the paper has none.
+    pub fn paper(self) -> Option<[f64; 3]> {
+        Some(match self {
             PolicyId::MctsFo => [0.0, 58.57, 12.6],
             PolicyId::MctsC0 => [8.2, 91.673, 78.4],
             PolicyId::MctsC1 => [32.8, 44.817, 6.8],
@@ -121,7 +156,22 @@ impl PolicyId {
             PolicyId::RlFo => [0.64, 49.7, 0.53],
             PolicyId::Rl | PolicyId::ReferenceRl => [2.09, 46.95, 0.78],
             PolicyId::BeliefRl | PolicyId::ReferenceBeliefRl => [0.6, 45.648, 3.7],
+            _ => return None,
+        })
+    }
+
+    /// The learned row whose trained networks a row beyond the paper uses (one run per seed).
+    pub fn base(self) -> Option<PolicyId> {
+        match self {
+            PolicyId::MctsGuided | PolicyId::BeliefRlShield => Some(PolicyId::BeliefRl),
+            PolicyId::RlShield => Some(PolicyId::Rl),
+            _ => None,
         }
+    }
+
+    /// A planner row (MCTS of any kind).
+    pub fn is_planner(self) -> bool {
+        self.assumption(false).is_some()
     }
 
     /// The observation of a policy trained by `reproduce` (None for a planner or a reference
@@ -148,6 +198,7 @@ impl PolicyId {
     /// The part of the table this row is in, for the fit's sums.
     pub fn group(self) -> Group {
         match self {
+            _ if self.paper().is_none() => Group::Extended,
             _ if self.learned().is_some() => Group::Learned,
             _ if self.reference().is_some() => Group::Reference,
             _ => Group::Planners,
@@ -167,6 +218,8 @@ impl PolicyId {
             PolicyId::MctsC0 => c(0.0),
             PolicyId::MctsC1 => c(1.0),
             PolicyId::MctsC05 => c(0.5),
+            PolicyId::MctsBelief => Some(Assumption::Belief),
+            PolicyId::MctsGuided => Some(Assumption::TrueModel),
             _ => None,
         }
     }
@@ -187,9 +240,14 @@ mod tests {
         assert_eq!(PolicyId::ReferenceRl.paper(), PolicyId::Rl.paper());
         assert_eq!(PolicyId::ALL[..7], PolicyId::PAPER);
         assert_eq!(
-            PolicyId::ALL[7..],
+            PolicyId::ALL[7..9],
             [PolicyId::ReferenceRl, PolicyId::ReferenceBeliefRl]
         );
+        assert_eq!(PolicyId::ALL[9..], PolicyId::EXTENDED);
+        for p in PolicyId::EXTENDED {
+            assert_eq!(p.group(), Group::Extended);
+            assert!(p.paper().is_none() && p.learned().is_none());
+        }
         assert_eq!(PolicyId::Rl.group(), Group::Learned);
         assert_eq!(PolicyId::MctsC1.group(), Group::Planners);
     }

@@ -1,14 +1,14 @@
 //! Which policy an experiment evaluates and what it observes: the observation modes of the
 //! paper's learners (plain, FO, belief; spec 6.2, 7.5), Q-network files (safetensors, checked
 //! against merge-v0's shape), and policies by name (`keep`, `random`, the MCTS baselines of
-//! spec 10, or a file).
+//! spec 10, belief MCTS and the RL-guided planners beyond them, or a file).
 
 use super::error::{Context, ExperimentError, Result};
-use crate::experiment::eval::{BaselinePolicy, MergeNet, PlannerPolicy, Policy};
+use crate::experiment::eval::{BaselinePolicy, GuideSpec, MergeNet, PlannerPolicy, Policy};
 use crate::model::config::ScenarioConfig;
-use crate::plan::Assumption;
+use crate::plan::{Assumption, PlannerReward};
 use coopmerge_algos::lstm::RecurrentQNet;
-use coopmerge_algos::mcts::DpwConfig;
+use coopmerge_algos::mcts::{DpwConfig, GuideConfig};
 use coopmerge_algos::mlp::Mlp;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -90,15 +90,32 @@ pub struct PlannerOptions {
     pub budget_ms: Option<u64>,
     /// assumed-c planners use the true desired speeds instead of the reference's 15 m/s
     pub assume_true_desired_speed: bool,
+    /// the guided planners' Q-network file (feed-forward safetensors)
+    pub guide: Option<String>,
+    /// what the guide network observes at the tree's states
+    pub guide_obs: ObsMode,
+    /// the guided planners' PUCT exploration constant
+    pub guide_exploration: f64,
+    /// the guided planners' prior temperature, reward units
+    pub guide_temperature: f64,
+    /// the reward the tree backs up (none: the paper's progress reward for the unguided
+    /// planners, merge-v0's reward for the guided ones)
+    pub reward: Option<PlannerReward>,
 }
 
 impl Default for PlannerOptions {
     fn default() -> Self {
+        let g = GuideConfig::default();
         PlannerOptions {
             iterations: 100,
             depth: 40,
             budget_ms: None,
             assume_true_desired_speed: false,
+            guide: None,
+            guide_obs: ObsMode::Plain,
+            guide_exploration: g.exploration,
+            guide_temperature: g.temperature,
+            reward: None,
         }
     }
 }
@@ -114,22 +131,98 @@ impl PlannerOptions {
     }
 }
 
+/// The search settings of RL-guided MCTS on the true model: DPW's with one successor per
+/// action. The true model is deterministic (spec 2.2: the rng is unused), so state widening
+/// only adds copies of the same successor, each a new node that the guide evaluates again; with
+/// one, the iterations go into depth (measured in docs/results.md, "Beyond the paper's
+/// planners": 0.1 % collisions over three networks with widening, 0.0 % without).
+pub fn deterministic_dpw(dpw: DpwConfig) -> DpwConfig {
+    DpwConfig {
+        k_state: 0.5,
+        alpha_state: 0.0,
+        ..dpw
+    }
+}
+
+/// The guide of a guided planner: a feed-forward Q-network file and what it observes.
+pub fn guide_from_file(path: &Path, obs: ObsMode, planner: &PlannerOptions) -> Result<GuideSpec> {
+    let net = match policy_from_file(path)? {
+        Policy::Network(net) => net,
+        _ => {
+            return Err(ExperimentError::Invalid(format!(
+                "--guide {}: a recurrent network cannot guide the search (its Q-values depend on the history before each tree state); give a feed-forward one",
+                path.display()
+            )))
+        }
+    };
+    Ok(GuideSpec {
+        net,
+        obs,
+        cfg: GuideConfig {
+            exploration: planner.guide_exploration,
+            temperature: planner.guide_temperature,
+        },
+    })
+}
+
+/// The planner names `policy_by_name` knows besides `mcts-cX`.
+pub const PLANNER_NAMES: [&str; 4] = [
+    "mcts-fo",
+    "mcts-belief",
+    "mcts-guided",
+    "mcts-belief-guided",
+];
+
 /// A policy by name: `keep`, `random`, a planner `mcts-fo` or `mcts-cX` (X in [0, 1]: the
-/// level every driver is assumed to have), or else a Q-network file.
+/// level every driver is assumed to have), belief MCTS `mcts-belief`, the RL-guided planners
+/// `mcts-guided` (the search of MCTS (FO)) and `mcts-belief-guided` (belief MCTS's) with the
+/// network `planner.guide`, or else a Q-network file.
 pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
+    let guided = matches!(name, "mcts-guided" | "mcts-belief-guided");
+    if planner.guide.is_some() && !guided {
+        return Err(ExperimentError::Invalid(format!(
+            "--guide is read by mcts-guided and mcts-belief-guided only, not by --policy {name}"
+        )));
+    }
     Ok(match name {
         "keep" => BaselinePolicy::Keep.into(),
         "random" => BaselinePolicy::Random.into(),
+        p if guided => {
+            let path = planner.guide.as_deref().with_context(|| {
+                format!("--policy {p} needs --guide PATH, the Q-network that guides its search")
+            })?;
+            let assumption = if p == "mcts-guided" {
+                Assumption::TrueModel
+            } else {
+                Assumption::Belief
+            };
+            let guide = guide_from_file(Path::new(path), planner.guide_obs, planner)
+                .with_context(|| format!("--policy {p}"))?;
+            let dpw = if assumption == Assumption::TrueModel {
+                deterministic_dpw(planner.dpw())
+            } else {
+                planner.dpw()
+            };
+            let mut pp = PlannerPolicy::new(assumption, dpw)?.with_guide(guide)?;
+            if let Some(r) = planner.reward {
+                pp = pp.with_reward(r);
+            }
+            Policy::Planner(pp)
+        }
         p if p.starts_with("mcts-") => {
             let assumption = match &p[5..] {
                 "fo" => Assumption::TrueModel,
+                "belief" => Assumption::Belief,
                 c => {
                     let level: f64 = c
                         .strip_prefix('c')
                         .and_then(|x| x.parse().ok())
                         .filter(|x: &f64| (0.0..=1.0).contains(x))
                         .with_context(|| {
-                            format!("--policy {p}: expected mcts-fo or mcts-cX with X in [0, 1]")
+                            format!(
+                                "--policy {p}: expected {} or mcts-cX with X in [0, 1]",
+                                PLANNER_NAMES.join(", ")
+                            )
                         })?;
                     Assumption::Cooperation {
                         level,
@@ -137,7 +230,11 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
                     }
                 }
             };
-            Policy::Planner(PlannerPolicy::new(assumption, planner.dpw())?)
+            let mut pp = PlannerPolicy::new(assumption, planner.dpw())?;
+            if let Some(r) = planner.reward {
+                pp = pp.with_reward(r);
+            }
+            Policy::Planner(pp)
         }
         path => policy_from_file(Path::new(path)).with_context(|| format!("--policy {path}"))?,
     })
@@ -167,7 +264,12 @@ mod tests {
         ));
         for bad in ["mcts-c2", "mcts-x", "mcts-c"] {
             let e = policy_by_name(bad, &o).unwrap_err().to_string();
-            assert!(e.contains("expected mcts-fo or mcts-cX"), "{bad}: {e}");
+            assert!(
+                e.contains(
+                    "expected mcts-fo, mcts-belief, mcts-guided, mcts-belief-guided or mcts-cX"
+                ),
+                "{bad}: {e}"
+            );
         }
         let zero = PlannerOptions {
             depth: 0,

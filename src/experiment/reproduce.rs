@@ -22,9 +22,12 @@ use super::train::{
 use super::{claim_dir, read_json, stored, write_json};
 use crate::experiment::eval::{
     evaluate_baseline, summarise, EpisodeStats, EvalSummary, FilterStats, PlannerPolicy, Policy,
+    ShieldStats,
 };
+use crate::experiment::policy::ObsMode;
 use crate::model::config::ScenarioConfig;
 use crate::par::Par;
+use crate::plan::Assumption;
 use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::DqnConfig;
 use coopmerge_algos::mcts::DpwConfig;
@@ -57,6 +60,9 @@ pub struct Settings {
     pub figure_episode: usize,
     /// also write `episode.gif`, a top-down animation of that episode
     pub gif: bool,
+    /// add the rows beyond the paper (`PolicyId::EXTENDED`: belief MCTS, RL-guided MCTS, RL
+    /// and belief RL with the shield) to `policies`
+    pub extended: bool,
 }
 
 impl Default for Settings {
@@ -72,6 +78,7 @@ impl Default for Settings {
                 .collect(),
             figure_episode: 0,
             gif: true,
+            extended: false,
         }
     }
 }
@@ -129,6 +136,8 @@ pub struct ReproduceConfig {
     pub train: TrainSettings,
     pub dqn: DqnConfig,
     pub mcts: MctsSettings,
+    /// the shield of the `rl-shield` and `belief-rl-shield` rows
+    pub shield: crate::shield::ShieldConfig,
     /// the evaluation scenario (dense traffic, main-lane start speeds N(15, 1): the `paper-v15`
     /// preset); training uses it with the curriculum's car ranges
     pub scenario: ScenarioConfig,
@@ -169,6 +178,7 @@ impl Default for ReproduceConfig {
             train,
             dqn: DqnConfig::default(),
             mcts: MctsSettings::default(),
+            shield: Default::default(),
             // The start speeds the paper's table fits (docs/results.md, "Which start speeds").
             scenario: {
                 let mut s = ScenarioConfig::default();
@@ -187,6 +197,13 @@ impl ReproduceConfig {
             let p = PolicyId::parse(n).context("reproduce.policies")?;
             ensure!(!out.contains(&p), "reproduce.policies: `{n}` twice");
             out.push(p);
+        }
+        if self.reproduce.extended {
+            for p in PolicyId::EXTENDED {
+                if !out.contains(&p) {
+                    out.push(p);
+                }
+            }
         }
         ensure!(!out.is_empty(), "reproduce.policies is empty");
         // Figure order, whatever the order given.
@@ -244,14 +261,23 @@ impl ReproduceConfig {
             .validate()
             .map_err(|e| ExperimentError::Invalid(format!("mcts: {e}")))?;
         self.scenario.validate().context("scenario")?;
-        for p in self
-            .policies()?
-            .into_iter()
-            .filter(|p| p.learned().is_some())
-        {
+        self.shield.validate().map_err(ExperimentError::Invalid)?;
+        for p in self.trained()? {
             self.run_config(p, 0)?;
         }
         Ok(())
+    }
+
+    /// The learned policies to train: the rows' own, and those whose networks a row beyond the
+    /// paper uses, in table order.
+    pub fn trained(&self) -> Result<Vec<PolicyId>> {
+        let policies = self.policies()?;
+        Ok(PolicyId::ALL
+            .into_iter()
+            .filter(|q| {
+                q.learned().is_some() && policies.iter().any(|p| p == q || p.base() == Some(*q))
+            })
+            .collect())
     }
 
     /// The training run of learned policy `p` with seed index `k`.
@@ -277,8 +303,12 @@ impl ReproduceConfig {
     /// network's belief encoding).
     pub fn eval_scenario(&self, p: PolicyId) -> ScenarioConfig {
         let mut cfg = self.scenario.clone();
-        if let Some(obs) = p.learned() {
+        if let Some(obs) = p.base().unwrap_or(p).learned() {
             obs.apply(&mut cfg);
+        }
+        if p == PolicyId::MctsBelief {
+            // Its filter: the scenario's `[belief]` table, or the default one.
+            ObsMode::Belief.apply(&mut cfg);
         }
         if let Some((_, Some(belief))) = p.reference() {
             cfg.belief = Some(belief.config());
@@ -298,7 +328,7 @@ impl ReproduceConfig {
 
     /// Seed indices whose results make policy `p`'s row: one run for a planner.
     fn seed_indices(&self, p: PolicyId) -> Vec<Option<usize>> {
-        if p.learned().is_some() {
+        if p.learned().is_some() || p.base().is_some() {
             (0..self.reproduce.seeds).map(Some).collect()
         } else {
             vec![None]
@@ -331,6 +361,9 @@ struct EvalRecord {
     eval_seed: u64,
     wall_s: f64,
     filter: Option<[f64; 3]>,
+    /// the shield's (replaced, no safe action) decisions over all episodes (shielded rows)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    shield: Option<[u64; 2]>,
     episodes: Vec<EpisodeRecord>,
 }
 
@@ -347,8 +380,20 @@ impl EvalRecord {
                 timeout: e.outcome == Outcome::Timeout,
                 ret: e.ret,
                 filter,
+                shield: None,
             })
             .collect();
+        if let Some([replaced, none_safe]) = self.shield {
+            for e in out.iter_mut() {
+                e.shield = Some(Default::default());
+            }
+            if let Some(first) = out.first_mut() {
+                first.shield = Some(ShieldStats {
+                    replaced: replaced as u32,
+                    none_safe: none_safe as u32,
+                });
+            }
+        }
         if let (Some([judged, correct, abs_error]), Some(first)) = (self.filter, out.first_mut()) {
             first.filter = FilterStats {
                 judged: judged as u64,
@@ -384,9 +429,16 @@ pub struct Row {
     pub eval_wall_s: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub filter_accuracy_pct: Option<f64>,
-    pub paper_collision_pct: f64,
-    pub paper_avg_steps: f64,
-    pub paper_timeout_pct: f64,
+    /// shielded rows: the share of decisions whose action the shield replaced, %
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shield_replaced_pct: Option<f64>,
+    /// shielded rows: decisions without a safe action, summed over the seeds
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shield_none_safe: Option<u64>,
+    /// the paper's values (none for a row beyond the paper)
+    pub paper_collision_pct: Option<f64>,
+    pub paper_avg_steps: Option<f64>,
+    pub paper_timeout_pct: Option<f64>,
 }
 
 /// The run directory of learned policy `p`, seed index `k`.
@@ -422,6 +474,25 @@ pub fn policy_of(
     p: PolicyId,
     k: Option<usize>,
 ) -> Result<Policy> {
+    match p {
+        PolicyId::MctsGuided => {
+            let path = train_dir(out, PolicyId::BeliefRl, k.unwrap_or(0)).join(POLICY_FILE);
+            let guide = super::policy::guide_from_file(
+                &path,
+                ObsMode::Belief,
+                &super::policy::PlannerOptions::default(),
+            )?;
+            let dpw = super::policy::deterministic_dpw(cfg.dpw());
+            return Ok(Policy::Planner(
+                PlannerPolicy::new(Assumption::TrueModel, dpw)?.with_guide(guide)?,
+            ));
+        }
+        PolicyId::RlShield | PolicyId::BeliefRlShield => {
+            let base = p.base().expect("a shielded row has a base");
+            return Policy::shielded(policy_of(cfg, out, base, k)?, cfg.shield);
+        }
+        _ => {}
+    }
     if let Some(assumption) = p.assumption(cfg.mcts.assume_true_desired_speed) {
         return Ok(Policy::Planner(PlannerPolicy::new(assumption, cfg.dpw())?));
     }
@@ -447,7 +518,7 @@ fn eval_stage(
     };
     // A wall-clock budget per decision makes a planner's result depend on the machine's speed
     // at the time: such a row is evaluated at every call, never kept as if it were reproducible.
-    let timed = p.assumption(false).is_some() && cfg.mcts.budget_ms > 0;
+    let timed = p.is_planner() && cfg.mcts.budget_ms > 0;
     if timed && path.exists() {
         obs.note(&format!(
             "{label}: mcts.budget_ms = {} is a wall-clock budget, not reproducible: evaluated again",
@@ -483,6 +554,15 @@ fn eval_stage(
         eval_seed: cfg.reproduce.eval_seed,
         wall_s,
         filter: (f.judged > 0).then_some([f.judged as f64, f.correct as f64, f.abs_error]),
+        shield: eps.first().and_then(|e| e.shield).map(|_| {
+            let total = |f: fn(&ShieldStats) -> u32| {
+                eps.iter()
+                    .filter_map(|e| e.shield.as_ref().map(f))
+                    .map(u64::from)
+                    .sum()
+            };
+            [total(|s| s.replaced), total(|s| s.none_safe)]
+        }),
         episodes: eps
             .iter()
             .map(|e| EpisodeRecord {
@@ -548,6 +628,9 @@ fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Row> {
             "seeds",
         )
     };
+    let shield_pct: Vec<f64> = sums.iter().filter_map(|s| s.shield_replaced_pct).collect();
+    let shield_none_safe: Option<u64> =
+        sums.iter().map(|s| s.shield_none_safe).sum::<Option<u64>>();
     let train_wall_s = if p.learned().is_some() {
         let mut total = 0.0;
         for k in 0..cfg.reproduce.seeds {
@@ -572,7 +655,7 @@ fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Row> {
         timeout_pct: metric[2].0,
         timeout_pct_ci95: metric[2].1,
         interval,
-        seeds: if p.learned().is_some() {
+        seeds: if p.learned().is_some() || p.base().is_some() {
             (0..cfg.reproduce.seeds as u64)
                 .map(|k| cfg.train.seed + k)
                 .collect()
@@ -585,9 +668,12 @@ fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Row> {
         eval_wall_s: records.iter().map(|r| r.wall_s).sum(),
         filter_accuracy_pct: (!filter.is_empty())
             .then(|| filter.iter().sum::<f64>() / filter.len() as f64),
-        paper_collision_pct: paper[0],
-        paper_avg_steps: paper[1],
-        paper_timeout_pct: paper[2],
+        shield_replaced_pct: (!shield_pct.is_empty())
+            .then(|| shield_pct.iter().sum::<f64>() / shield_pct.len() as f64),
+        shield_none_safe,
+        paper_collision_pct: paper.map(|v| v[0]),
+        paper_avg_steps: paper.map(|v| v[1]),
+        paper_timeout_pct: paper.map(|v| v[2]),
     })
 }
 
@@ -595,12 +681,13 @@ fn fmt_ci(v: f64, ci: [f64; 2], digits: usize) -> String {
     format!("{v:.digits$} [{:.digits$}, {:.digits$}]", ci[0], ci[1])
 }
 
-/// A paper value as `scripts/results.csv` writes it, with at least one decimal.
-fn paper(v: f64) -> String {
-    if v.fract() == 0.0 {
-        format!("{v:.1}")
-    } else {
-        v.to_string()
+/// A paper value as `scripts/results.csv` writes it, with at least one decimal ("-" for a row
+/// beyond the paper).
+fn paper(v: Option<f64>) -> String {
+    match v {
+        None => "-".into(),
+        Some(v) if v.fract() == 0.0 => format!("{v:.1}"),
+        Some(v) => v.to_string(),
     }
 }
 
@@ -670,9 +757,10 @@ fn csv(rows: &[Row]) -> String {
             r.eval_seed.to_string(),
             r.train_wall_s.map_or(String::new(), |w| format!("{w:.1}")),
             ((r.eval_wall_s * 10.0).round() / 10.0).to_string(),
-            r.paper_collision_pct.to_string(),
-            r.paper_avg_steps.to_string(),
-            r.paper_timeout_pct.to_string(),
+            r.paper_collision_pct
+                .map_or(String::new(), |v| v.to_string()),
+            r.paper_avg_steps.map_or(String::new(), |v| v.to_string()),
+            r.paper_timeout_pct.map_or(String::new(), |v| v.to_string()),
         ]);
     }
     s
@@ -740,7 +828,7 @@ fn report_figures(cfg: &ReproduceConfig, out: &Path, rows: &[Row]) -> Result<Str
                         label: r.label.to_string(),
                         value,
                         ci95,
-                        paper: Some(p.paper()[m]),
+                        paper: p.paper().map(|v| v[m]),
                     }
                 })
                 .collect::<Vec<_>>(),
@@ -795,7 +883,7 @@ struct ResultsFile<'a> {
 /// The fit of the stored evaluations to the paper's table.
 fn table_fit(cfg: &ReproduceConfig, out: &Path) -> Result<Fit> {
     let mut stats: Vec<(PolicyId, Vec<Vec<EpisodeStats>>)> = Vec::new();
-    for p in cfg.policies()? {
+    for p in cfg.policies()?.into_iter().filter(|p| p.paper().is_some()) {
         let runs = cfg
             .seed_indices(p)
             .into_iter()
@@ -808,7 +896,7 @@ fn table_fit(cfg: &ReproduceConfig, out: &Path) -> Result<Fit> {
         .map(|(p, runs)| RowSample {
             policy: p.label(),
             group: p.group(),
-            paper: p.paper(),
+            paper: p.paper().expect("rows beyond the paper are left out above"),
             runs: runs.iter().map(Vec::as_slice).collect(),
         })
         .collect();
@@ -861,7 +949,19 @@ fn report_stage(
         machine
     );
     md += &markdown_table(&rows);
-    md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n\n";
+    md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n";
+    if rows.iter().any(|r| r.paper_avg_steps.is_none()) {
+        md += "Rows without paper values go beyond the paper (`--extended`; docs/results.md, \"Beyond the paper's planners\"); they are not in the fit.\n";
+    }
+    for r in rows.iter().filter(|r| r.shield_replaced_pct.is_some()) {
+        md += &format!(
+            "{}: the shield replaced {:.2} % of the actions; no action was safe at {} decisions (all seeds).\n",
+            r.label,
+            r.shield_replaced_pct.unwrap_or(0.0),
+            r.shield_none_safe.unwrap_or(0)
+        );
+    }
+    md += "\n";
     md += &super::fit::markdown(&fit);
     md += "\n";
     // Wall times as recorded when each stage ran (a resumed stage keeps its first timing).
@@ -874,7 +974,11 @@ fn report_stage(
             r.eval_wall_s
         );
     }
-    let this: f64 = timings.iter().map(|t| t.1).sum();
+    // The last timing is the total; the others are its stages.
+    let this: f64 = timings
+        .iter()
+        .find(|t| t.0 == "total before the report")
+        .map_or_else(|| timings.iter().map(|t| t.1).sum(), |t| t.1);
     md += &format!("\nThis invocation: {this:.1} s before the report.\n");
     md += &figures_md;
     write_atomic(&out.join("results.md"), md.as_bytes())?;
@@ -906,7 +1010,10 @@ pub fn reproduce(
         "config.toml",
         cfg,
         |old: &mut ReproduceConfig| {
+            // Every stage is kept per policy and seed: more seeds or rows reuse the others.
             old.reproduce.seeds = cfg.reproduce.seeds;
+            old.reproduce.policies = cfg.reproduce.policies.clone();
+            old.reproduce.extended = cfg.reproduce.extended;
             Ok(())
         },
         |_| {
@@ -924,11 +1031,7 @@ pub fn reproduce(
     let mut timings: Vec<(String, f64)> = Vec::new();
     let total = Instant::now();
 
-    let learned: Vec<PolicyId> = policies
-        .iter()
-        .copied()
-        .filter(|p| p.learned().is_some())
-        .collect();
+    let learned = cfg.trained()?;
     let n_train = learned.len() * cfg.reproduce.seeds;
     obs.note(&format!(
         "== stage 1/3: training {} policies x {} seed(s), {} env steps each",

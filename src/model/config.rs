@@ -66,6 +66,33 @@ pub enum DesiredSpeed {
 }
 
 impl DesiredSpeed {
+    /// One driver's desired speed, m/s (the draws of spec 8.1 step 6).
+    pub fn sample(self, rng: &mut crate::rng::Rng) -> f64 {
+        use rand::RngExt;
+        match self {
+            DesiredSpeed::Reference => {
+                let u: f64 = rng.random();
+                if u < 0.2 {
+                    DESIRED_SPEEDS[0]
+                } else if u < 0.5 {
+                    DESIRED_SPEEDS[1]
+                } else {
+                    DESIRED_SPEEDS[2]
+                }
+            }
+            DesiredSpeed::Uniform => DESIRED_SPEEDS[rng.random_range(0..3usize)],
+            DesiredSpeed::Constant(v) => v,
+        }
+    }
+
+    /// The smallest desired speed a driver can draw, m/s.
+    pub fn min(self) -> f64 {
+        match self {
+            DesiredSpeed::Reference | DesiredSpeed::Uniform => DESIRED_SPEEDS[0],
+            DesiredSpeed::Constant(v) => v,
+        }
+    }
+
     /// The largest desired speed a driver can draw, m/s.
     pub fn max(self) -> f64 {
         match self {
@@ -89,6 +116,16 @@ pub enum Cooperation {
     Binary,
     /// Every driver the same level in [0, 1].
     Constant(f64),
+}
+
+impl Cooperation {
+    /// The lowest and highest level a driver can draw.
+    pub fn range(self) -> (f64, f64) {
+        match self {
+            Cooperation::Constant(c) => (c, c),
+            _ => (0.0, 1.0),
+        }
+    }
 }
 
 /// What the IDM does with a negative bumper-to-bumper headway (spec 5.1, #39).

@@ -9,9 +9,7 @@
 use crate::model::action::{action_map, is_valid};
 use crate::model::cidm::{cidm_accelerations_sorted, sort_by_position, Cars, EgoView};
 use crate::model::collision::vehicles_collide;
-use crate::model::config::{
-    Cooperation, DesiredSpeed, NegativeGap, ScenarioConfig, DESIRED_SPEEDS, MAX_CARS,
-};
+use crate::model::config::{Cooperation, NegativeGap, ScenarioConfig, MAX_CARS};
 use crate::model::geometry::{global_pose, Lane, MERGE_LANE_LENGTH, ROAD_END, WRAP_S};
 use crate::model::observation::{features_raw, neighbours_sorted, normalise, OBS_DIM};
 use rand::RngExt;
@@ -410,20 +408,7 @@ impl Scenario {
             sc.order[p] = k;
         }
         for k in 0..n {
-            sc.desired_speed[k] = match cfg.desired_speed {
-                DesiredSpeed::Reference => {
-                    let u: f64 = rng.random();
-                    if u < 0.2 {
-                        DESIRED_SPEEDS[0]
-                    } else if u < 0.5 {
-                        DESIRED_SPEEDS[1]
-                    } else {
-                        DESIRED_SPEEDS[2]
-                    }
-                }
-                DesiredSpeed::Uniform => DESIRED_SPEEDS[rng.random_range(0..3usize)],
-                DesiredSpeed::Constant(v) => v,
-            };
+            sc.desired_speed[k] = cfg.desired_speed.sample(rng);
             sc.cooperation[k] = match cfg.cooperation {
                 Cooperation::BinaryUniform => {
                     if rng.random_bool(0.5) {
