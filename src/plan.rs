@@ -123,13 +123,137 @@ impl GenerativeModel for MergeModel {
     }
 }
 
+/// Where belief MCTS draws the drivers' desired speeds from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DesiredSpeedBelief {
+    /// the scenario's distribution, whatever the cars did
+    Prior,
+    /// a posterior per car from its observed accelerations (`DesiredSpeedFilter`)
+    #[default]
+    Filtered,
+}
+
+/// Standard deviation of the observed acceleration around the C-IDM's prediction, m/s²: the
+/// model is exact, so this only keeps the likelihood finite; a prediction off by a tenth of
+/// the smallest gap between the levels' accelerations counts as a mismatch.
+pub const DESIRED_SPEED_SIGMA: f64 = 0.05;
+
+/// A posterior over each car's desired speed, beyond the reference's filter (which tracks the
+/// cooperation level only, spec 7): from the previous scene, the C-IDM predicts car i's
+/// acceleration under each desired speed of the scenario's distribution and each cooperation
+/// hypothesis c ∈ {0, 1} (weighted by the ego's estimate, θ or the grid's posterior mean); the
+/// acceleration observed from the car's two speeds weighs the levels with a Gaussian of width
+/// `DESIRED_SPEED_SIGMA`. A step that stops the car (its speed clamped at 0) says nothing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DesiredSpeedFilter {
+    levels: Vec<f64>,
+    prior: Vec<f64>,
+    /// car-major weights, `levels.len()` per car
+    weights: Vec<f64>,
+}
+
+impl DesiredSpeedFilter {
+    pub fn new(d: DesiredSpeed) -> Self {
+        let (levels, prior) = match d {
+            DesiredSpeed::Reference => (
+                crate::model::config::DESIRED_SPEEDS.to_vec(),
+                vec![0.2, 0.3, 0.5],
+            ),
+            DesiredSpeed::Uniform => (
+                crate::model::config::DESIRED_SPEEDS.to_vec(),
+                vec![1.0 / 3.0; 3],
+            ),
+            DesiredSpeed::Constant(v) => (vec![v], vec![1.0]),
+        };
+        let weights = prior.repeat(crate::model::config::MAX_CARS);
+        DesiredSpeedFilter {
+            levels,
+            prior,
+            weights,
+        }
+    }
+
+    /// The posterior of car `k` over `levels()`.
+    pub fn posterior(&self, k: usize) -> &[f64] {
+        let g = self.levels.len();
+        &self.weights[k * g..(k + 1) * g]
+    }
+
+    pub fn levels(&self) -> &[f64] {
+        &self.levels
+    }
+
+    /// Weigh the levels with the transition prev -> next (the ego's belief after it gives the
+    /// cooperation hypotheses' weights).
+    pub fn update(&mut self, prev: &Scenario, next: &Scenario, cfg: &ScenarioConfig, b: &Belief) {
+        let g = self.levels.len();
+        if g == 1 {
+            return;
+        }
+        let n = prev.n_cars();
+        // Car i's acceleration depends on its own parameters only: one prediction of the whole
+        // scene per (level, c) gives every car's.
+        let mut pred = [[[0.0; crate::model::config::MAX_CARS]; 2]; 3];
+        for (j, &d) in self.levels.iter().enumerate() {
+            for (c, p) in pred[j].iter_mut().enumerate() {
+                let mut m = *prev;
+                m.desired_speed[..n].fill(d);
+                m.cooperation[..n].fill(c as f64);
+                *p = m.accelerations(cfg.idm_negative_gap);
+            }
+        }
+        let dt = crate::model::scenario::DT;
+        for i in 0..n {
+            if next.car_v[i] <= 0.0 {
+                continue;
+            }
+            let a_obs = (next.car_v[i] - prev.car_v[i]) / dt;
+            let theta = b.estimate(i);
+            let phi = |x: f64| (-0.5 * (x / DESIRED_SPEED_SIGMA).powi(2)).exp();
+            let w = &mut self.weights[i * g..(i + 1) * g];
+            let mut z = 0.0;
+            for (j, wj) in w.iter_mut().enumerate() {
+                let l =
+                    (1.0 - theta) * phi(a_obs - pred[j][0][i]) + theta * phi(a_obs - pred[j][1][i]);
+                *wj *= l;
+                z += *wj;
+            }
+            if z > 0.0 && z.is_finite() {
+                for wj in w.iter_mut() {
+                    *wj /= z;
+                }
+            } else {
+                // No level explains the step (a respawn, or the cooperation hypotheses' limits):
+                // back to the prior rather than a posterior of zeros.
+                w.copy_from_slice(&self.prior);
+            }
+        }
+    }
+
+    /// A desired speed of car `k` drawn from its posterior (one uniform draw).
+    pub fn sample(&self, k: usize, rng: &mut Xoshiro256PlusPlus) -> f64 {
+        use rand::RngExt;
+        let u: f64 = rng.random();
+        let mut acc = 0.0;
+        for (d, w) in self.levels.iter().zip(self.posterior(k)) {
+            acc += w;
+            if u < acc {
+                return *d;
+            }
+        }
+        *self.levels.last().expect("at least one level")
+    }
+}
+
 /// Belief MCTS's root sampler: the observed scene with every car's hidden cooperation level
 /// drawn from the ego's belief (binary filter: c = 1 with probability θ, else 0; grid filter:
-/// a level from its posterior) and its desired speed from the scenario's distribution (the
-/// filter does not track desired speeds).
+/// a level from its posterior) and its desired speed from the desired-speed filter's posterior
+/// or, without one, from the scenario's distribution.
 pub struct BeliefSampler<'a> {
     pub belief: &'a Belief,
     pub desired_speed: DesiredSpeed,
+    pub speeds: Option<&'a DesiredSpeedFilter>,
 }
 
 impl RootSampler<Scenario> for BeliefSampler<'_> {
@@ -137,7 +261,10 @@ impl RootSampler<Scenario> for BeliefSampler<'_> {
         let mut s = *root;
         for k in 0..s.n_cars() {
             s.cooperation[k] = self.belief.sample_level(k, rng);
-            s.desired_speed[k] = self.desired_speed.sample(rng);
+            s.desired_speed[k] = match self.speeds {
+                Some(f) => f.sample(k, rng),
+                None => self.desired_speed.sample(rng),
+            };
         }
         s
     }

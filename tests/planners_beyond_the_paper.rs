@@ -24,6 +24,7 @@ fn the_belief_sampler_draws_desired_speeds_from_the_scenario_and_levels_from_the
     let mut sampler = BeliefSampler {
         belief: &belief,
         desired_speed: DesiredSpeed::Reference,
+        speeds: None,
     };
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2);
     let (mut speeds, mut ones, mut draws) = ([0usize; 3], 0usize, 0usize);
@@ -46,6 +47,50 @@ fn the_belief_sampler_draws_desired_speeds_from_the_scenario_and_levels_from_the
     }
     let f = ones as f64 / draws as f64;
     assert!((f - 0.5).abs() < 4.0 * (0.25 / draws as f64).sqrt(), "{f}");
+}
+
+#[test]
+fn the_desired_speed_filter_finds_each_cars_level_from_its_accelerations() {
+    use coopmerge::model::geometry::Lane;
+    use coopmerge::model::scenario::{Ego, Scenario};
+    use coopmerge::plan::DesiredSpeedFilter;
+    let cfg = ScenarioConfig::default();
+    // Three cars far apart, the ego at the ramp's start (no car considers it): each follows its
+    // free-road IDM, whose acceleration tells its desired speed.
+    let mut sc = Scenario::with_cars(
+        Ego {
+            lane: Lane::Merge,
+            s: 0.0,
+            v: 0.0,
+            a: 0.0,
+        },
+        &[
+            (10.0, 4.5, 0.0, 6.0),
+            (60.0, 4.5, 1.0, 4.0),
+            (110.0, 4.9, 0.0, 5.0),
+        ],
+    );
+    let belief = Belief::new(&BeliefConfig::default());
+    let mut f = DesiredSpeedFilter::new(DesiredSpeed::Reference);
+    assert_eq!(f.posterior(0), [0.2, 0.3, 0.5]);
+    for _ in 0..4 {
+        let prev = sc;
+        sc.step(7, &cfg);
+        f.update(&prev, &sc, &cfg, &belief);
+    }
+    for (k, level) in [(0, 2), (1, 0), (2, 1)] {
+        assert!(
+            f.posterior(k)[level] > 0.99,
+            "car {k}: {:?}",
+            f.posterior(k)
+        );
+    }
+    // One desired speed: nothing to learn.
+    let mut one = DesiredSpeedFilter::new(DesiredSpeed::Constant(15.0));
+    let prev = sc;
+    sc.step(7, &cfg);
+    one.update(&prev, &sc, &cfg, &belief);
+    assert_eq!((one.levels(), one.posterior(0)), (&[15.0][..], &[1.0][..]));
 }
 
 fn planner(guide: Option<&str>, obs: ObsMode) -> PlannerOptions {

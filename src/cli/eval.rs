@@ -7,7 +7,7 @@ use anyhow::Result;
 use clap::Args;
 use coopmerge::experiment::evaluate::{evaluate, EvalRequest};
 use coopmerge::experiment::policy::{ObsMode, PlannerOptions};
-use coopmerge::plan::PlannerReward;
+use coopmerge::plan::{DesiredSpeedBelief, PlannerReward};
 use coopmerge::shield::{ShieldConfig, ShieldKind};
 
 #[derive(Args)]
@@ -47,6 +47,10 @@ pub struct EvalArgs {
     /// default: progress for the paper's planners, env for the guided ones
     #[arg(long, value_parser = enum_arg::<PlannerReward>, value_name = "progress|env")]
     planner_reward: Option<PlannerReward>,
+    /// where mcts-belief draws the drivers' desired speeds from: filtered (a posterior per car
+    /// from its observed accelerations) or prior (the scenario's distribution)
+    #[arg(long, value_parser = enum_arg::<DesiredSpeedBelief>, default_value = "filtered", value_name = "filtered|prior")]
+    desired_speeds: DesiredSpeedBelief,
     /// put the safety shield around the policy (masks actions whose look-ahead can collide)
     #[arg(long)]
     shield: bool,
@@ -95,6 +99,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             guide_exploration: a.guide_exploration,
             guide_temperature: a.guide_temperature,
             reward: a.planner_reward,
+            desired_speeds: a.desired_speeds,
             ..PlannerOptions::default()
         },
         episodes: a.episodes,

@@ -13,7 +13,10 @@ use crate::model::config::{BeliefConfig, ScenarioConfig, MAX_CARS};
 use crate::model::observation::{neighbours_sorted, OBS_DIM};
 use crate::model::scenario::Scenario;
 use crate::par::Par;
-use crate::plan::{Assumption, BeliefSampler, MergeModel, NetGuide, PlannerReward};
+use crate::plan::{
+    Assumption, BeliefSampler, DesiredSpeedBelief, DesiredSpeedFilter, MergeModel, NetGuide,
+    PlannerReward,
+};
 use crate::rng::{stream, Domain};
 use crate::shield::{self, Decision, ShieldConfig};
 use coopmerge_algos::lstm::RecurrentQNet;
@@ -130,6 +133,7 @@ pub struct PlannerPolicy {
     dpw: DpwConfig,
     reward: PlannerReward,
     guide: Option<GuideSpec>,
+    desired_speeds: DesiredSpeedBelief,
 }
 
 /// The Q-network that guides a planner (RL-guided MCTS), what it observes, and how it enters
@@ -151,6 +155,7 @@ impl PlannerPolicy {
             dpw,
             reward: PlannerReward::Progress,
             guide: None,
+            desired_speeds: DesiredSpeedBelief::default(),
         })
     }
 
@@ -164,6 +169,12 @@ impl PlannerPolicy {
         self.guide = Some(guide);
         self.reward = PlannerReward::Env;
         Ok(self)
+    }
+
+    /// Where belief MCTS draws the desired speeds from (filtered by default).
+    pub fn with_desired_speeds(mut self, d: DesiredSpeedBelief) -> Self {
+        self.desired_speeds = d;
+        self
     }
 
     pub fn with_reward(mut self, reward: PlannerReward) -> Self {
@@ -373,6 +384,16 @@ fn run_episode_observed(
         p => (p, None),
     };
     let mut shield_stats = shield.map(|_| ShieldStats::default());
+    // Belief MCTS's desired-speed posterior, updated after every step.
+    let mut speed_filter = match policy {
+        Policy::Planner(p)
+            if p.assumption == Assumption::Belief
+                && p.desired_speeds == DesiredSpeedBelief::Filtered =>
+        {
+            Some(DesiredSpeedFilter::new(cfg.desired_speed))
+        }
+        _ => None,
+    };
     let mut planner = match policy {
         Policy::Planner(p) => Some(
             Dpw::new(
@@ -449,6 +470,7 @@ fn run_episode_observed(
                     let mut sampler = BeliefSampler {
                         belief: belief.as_ref().expect("needs_belief made a filter"),
                         desired_speed: cfg.desired_speed,
+                        speeds: speed_filter.as_ref(),
                     };
                     p.plan_with(&root, &mut sampler, guide, rng).0
                 } else {
@@ -481,6 +503,9 @@ fn run_episode_observed(
         ret += o.reward;
         if let Some(b) = &mut belief {
             b.update(&prev, action, &sc, cfg);
+            if let Some(f) = &mut speed_filter {
+                f.update(&prev, &sc, cfg, b);
+            }
             let n = sc.n_cars();
             let order = sc.order();
             let mut observed = [false; MAX_CARS];

@@ -6,7 +6,7 @@
 use super::error::{Context, ExperimentError, Result};
 use crate::experiment::eval::{BaselinePolicy, GuideSpec, MergeNet, PlannerPolicy, Policy};
 use crate::model::config::ScenarioConfig;
-use crate::plan::{Assumption, PlannerReward};
+use crate::plan::{Assumption, DesiredSpeedBelief, PlannerReward};
 use coopmerge_algos::lstm::RecurrentQNet;
 use coopmerge_algos::mcts::{DpwConfig, GuideConfig};
 use coopmerge_algos::mlp::Mlp;
@@ -101,6 +101,8 @@ pub struct PlannerOptions {
     /// the reward the tree backs up (none: the paper's progress reward for the unguided
     /// planners, merge-v0's reward for the guided ones)
     pub reward: Option<PlannerReward>,
+    /// where belief MCTS draws the drivers' desired speeds from
+    pub desired_speeds: DesiredSpeedBelief,
 }
 
 impl Default for PlannerOptions {
@@ -116,6 +118,7 @@ impl Default for PlannerOptions {
             guide_exploration: g.exploration,
             guide_temperature: g.temperature,
             reward: None,
+            desired_speeds: DesiredSpeedBelief::default(),
         }
     }
 }
@@ -203,7 +206,9 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
             } else {
                 planner.dpw()
             };
-            let mut pp = PlannerPolicy::new(assumption, dpw)?.with_guide(guide)?;
+            let mut pp = PlannerPolicy::new(assumption, dpw)?
+                .with_guide(guide)?
+                .with_desired_speeds(planner.desired_speeds);
             if let Some(r) = planner.reward {
                 pp = pp.with_reward(r);
             }
@@ -230,7 +235,8 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
                     }
                 }
             };
-            let mut pp = PlannerPolicy::new(assumption, planner.dpw())?;
+            let mut pp = PlannerPolicy::new(assumption, planner.dpw())?
+                .with_desired_speeds(planner.desired_speeds);
             if let Some(r) = planner.reward {
                 pp = pp.with_reward(r);
             }
