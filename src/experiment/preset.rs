@@ -64,14 +64,14 @@ impl Preset {
 /// The start speeds and IDM variant of a scenario in words, for reports.
 pub fn describe(cfg: &ScenarioConfig) -> String {
     let preset = Preset::of(cfg).map_or(String::new(), |p| format!(" (preset `{}`)", p.name()));
+    // The config's own spelling of the variant (its serde name).
+    let gap = serde_json::to_value(cfg.idm_negative_gap)
+        .ok()
+        .and_then(|v| v.as_str().map(String::from))
+        .unwrap_or_else(|| format!("{:?}", cfg.idm_negative_gap));
     format!(
-        "main-lane start speeds N({}, {}) m/s{preset}, IDM negative gap `{}`",
-        cfg.initial_speed_mean,
-        cfg.initial_speed_std,
-        match cfg.idm_negative_gap {
-            crate::model::config::NegativeGap::Formula => "formula",
-            crate::model::config::NegativeGap::Brake => "brake",
-        }
+        "main-lane start speeds N({}, {}) m/s{preset}, IDM negative gap `{gap}`",
+        cfg.initial_speed_mean, cfg.initial_speed_std,
     )
 }
 
@@ -79,6 +79,14 @@ pub fn describe(cfg: &ScenarioConfig) -> String {
 mod tests {
     use super::*;
     use crate::experiment::overrides::{tree_of, Sources};
+
+    #[test]
+    fn the_setting_names_the_idm_variant_by_its_config_name() {
+        let mut cfg = ScenarioConfig::default();
+        assert!(describe(&cfg).ends_with("IDM negative gap `formula`"));
+        cfg.idm_negative_gap = crate::model::config::NegativeGap::Brake;
+        assert!(describe(&cfg).ends_with("IDM negative gap `brake`"));
+    }
 
     #[test]
     fn names_round_trip_and_unknown_ones_are_refused() {

@@ -588,12 +588,15 @@ fn eval_stage(
     Ok(())
 }
 
-fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Row> {
-    let records: Vec<EvalRecord> = cfg
-        .seed_indices(p)
+/// The stored evaluations of policy `p`, one per seed index.
+fn records_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId) -> Result<Vec<EvalRecord>> {
+    cfg.seed_indices(p)
         .into_iter()
         .map(|k| read_json(&eval_path(out, p, k)))
-        .collect::<Result<_>>()?;
+        .collect()
+}
+
+fn row_of(cfg: &ReproduceConfig, out: &Path, p: PolicyId, records: &[EvalRecord]) -> Result<Row> {
     let sums: Vec<EvalSummary> = records.iter().map(EvalRecord::summary).collect();
     let paper = p.paper();
     let (metric, interval) = if sums.len() == 1 {
@@ -880,17 +883,13 @@ struct ResultsFile<'a> {
     train_steps: u64,
 }
 
-/// The fit of the stored evaluations to the paper's table.
-fn table_fit(cfg: &ReproduceConfig, out: &Path) -> Result<Fit> {
-    let mut stats: Vec<(PolicyId, Vec<Vec<EpisodeStats>>)> = Vec::new();
-    for p in cfg.policies()?.into_iter().filter(|p| p.paper().is_some()) {
-        let runs = cfg
-            .seed_indices(p)
-            .into_iter()
-            .map(|k| read_json::<EvalRecord>(&eval_path(out, p, k)).map(|r| r.stats()))
-            .collect::<Result<_>>()?;
-        stats.push((p, runs));
-    }
+/// The fit of the stored evaluations (each policy's records) to the paper's table.
+fn table_fit(records: &[(PolicyId, Vec<EvalRecord>)]) -> Fit {
+    let stats: Vec<(PolicyId, Vec<Vec<EpisodeStats>>)> = records
+        .iter()
+        .filter(|(p, _)| p.paper().is_some())
+        .map(|(p, rs)| (*p, rs.iter().map(EvalRecord::stats).collect()))
+        .collect();
     let samples: Vec<RowSample> = stats
         .iter()
         .map(|(p, runs)| RowSample {
@@ -900,7 +899,7 @@ fn table_fit(cfg: &ReproduceConfig, out: &Path) -> Result<Fit> {
             runs: runs.iter().map(Vec::as_slice).collect(),
         })
         .collect();
-    Ok(fit(&samples))
+    fit(&samples)
 }
 
 fn report_stage(
@@ -909,13 +908,18 @@ fn report_stage(
     command: &str,
     timings: &[(String, f64)],
 ) -> Result<Vec<Row>> {
-    let rows: Vec<Row> = cfg
+    // Every evaluation is read once, for its row and for the fit.
+    let records: Vec<(PolicyId, Vec<EvalRecord>)> = cfg
         .policies()?
         .into_iter()
-        .map(|p| row_of(cfg, out, p))
+        .map(|p| Ok((p, records_of(cfg, out, p)?)))
+        .collect::<Result<_>>()?;
+    let rows: Vec<Row> = records
+        .iter()
+        .map(|(p, rs)| row_of(cfg, out, *p, rs))
         .collect::<Result<_>>()?;
     let machine = super::machine_info();
-    let fit = table_fit(cfg, out)?;
+    let fit = table_fit(&records);
     let setting = super::preset::describe(&cfg.scenario);
     write_atomic(&out.join("results.csv"), csv(&rows).as_bytes())?;
     write_json(
