@@ -284,17 +284,7 @@ impl Belief {
                     0.0
                 }
             }
-            FilterKind::Grid => {
-                let mut acc = 0.0;
-                for (c, w) in self.levels.iter().zip(self.posterior(k)) {
-                    acc += w;
-                    if u < acc {
-                        return *c;
-                    }
-                }
-                // Rounding left the weights' sum a hair below u: the last level.
-                *self.levels.last().expect("a grid filter has levels")
-            }
+            FilterKind::Grid => crate::rng::inverse_cdf(&self.levels, self.posterior(k), u),
         }
     }
 

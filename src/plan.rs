@@ -155,17 +155,7 @@ pub struct DesiredSpeedFilter {
 
 impl DesiredSpeedFilter {
     pub fn new(d: DesiredSpeed) -> Self {
-        let (levels, prior) = match d {
-            DesiredSpeed::Reference => (
-                crate::model::config::DESIRED_SPEEDS.to_vec(),
-                vec![0.2, 0.3, 0.5],
-            ),
-            DesiredSpeed::Uniform => (
-                crate::model::config::DESIRED_SPEEDS.to_vec(),
-                vec![1.0 / 3.0; 3],
-            ),
-            DesiredSpeed::Constant(v) => (vec![v], vec![1.0]),
-        };
+        let (levels, prior) = d.distribution();
         let weights = prior.repeat(crate::model::config::MAX_CARS);
         DesiredSpeedFilter {
             levels,
@@ -234,15 +224,7 @@ impl DesiredSpeedFilter {
     /// A desired speed of car `k` drawn from its posterior (one uniform draw).
     pub fn sample(&self, k: usize, rng: &mut Xoshiro256PlusPlus) -> f64 {
         use rand::RngExt;
-        let u: f64 = rng.random();
-        let mut acc = 0.0;
-        for (d, w) in self.levels.iter().zip(self.posterior(k)) {
-            acc += w;
-            if u < acc {
-                return *d;
-            }
-        }
-        *self.levels.last().expect("at least one level")
+        crate::rng::inverse_cdf(&self.levels, self.posterior(k), rng.random())
     }
 }
 

@@ -73,6 +73,20 @@ pub(crate) fn index_in(rng: &mut Rng, low: usize, high: usize) -> usize {
     low + result as usize
 }
 
+/// The value of `values` whose cumulative `weights` first exceed `u` (uniform on [0, 1)): an
+/// inverse-CDF draw; the last value when rounding left the weights' sum a hair below `u`.
+/// Panics on empty `values`.
+pub fn inverse_cdf(values: &[f64], weights: &[f64], u: f64) -> f64 {
+    let mut acc = 0.0;
+    for (v, w) in values.iter().zip(weights) {
+        acc += w;
+        if u < acc {
+            return *v;
+        }
+    }
+    *values.last().expect("at least one value")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

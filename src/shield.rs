@@ -77,6 +77,11 @@ impl Default for ShieldConfig {
 }
 
 impl ShieldConfig {
+    /// The look-ahead reads the ego's filter (`hypotheses` with `use_belief`).
+    pub fn reads_belief(&self) -> bool {
+        self.use_belief && self.kind == ShieldKind::Hypotheses
+    }
+
     /// The horizon in 1..=40, or an error naming it.
     pub fn validate(&self) -> Result<(), String> {
         if !(1..=40).contains(&self.horizon) {
@@ -111,7 +116,7 @@ pub fn assess(
             sc,
             cfg,
             shield.horizon,
-            belief.filter(|_| shield.use_belief),
+            belief.filter(|_| shield.reads_belief()),
             shield.confidence,
         ),
         ShieldKind::WorstCase => worst_case(sc, cfg, shield.horizon),

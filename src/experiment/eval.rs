@@ -68,10 +68,7 @@ impl Policy {
                 p.assumption == Assumption::Belief
                     || p.guide.as_ref().is_some_and(|g| g.obs == ObsMode::Belief)
             }
-            Policy::Shielded(inner, s) => {
-                inner.needs_belief()
-                    || (s.use_belief && s.kind == crate::shield::ShieldKind::Hypotheses)
-            }
+            Policy::Shielded(inner, s) => inner.needs_belief() || s.reads_belief(),
             _ => false,
         }
     }

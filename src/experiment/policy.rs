@@ -147,8 +147,9 @@ pub fn deterministic_dpw(dpw: DpwConfig) -> DpwConfig {
     }
 }
 
-/// The guide of a guided planner: a feed-forward Q-network file and what it observes.
-pub fn guide_from_file(path: &Path, obs: ObsMode, planner: &PlannerOptions) -> Result<GuideSpec> {
+/// The guide of a guided planner: a feed-forward Q-network file, what it observes and how it
+/// enters the search.
+pub fn guide_from_file(path: &Path, obs: ObsMode, cfg: GuideConfig) -> Result<GuideSpec> {
     let net = match policy_from_file(path)? {
         Policy::Network(net) => net,
         _ => {
@@ -158,14 +159,7 @@ pub fn guide_from_file(path: &Path, obs: ObsMode, planner: &PlannerOptions) -> R
             )))
         }
     };
-    Ok(GuideSpec {
-        net,
-        obs,
-        cfg: GuideConfig {
-            exploration: planner.guide_exploration,
-            temperature: planner.guide_temperature,
-        },
-    })
+    Ok(GuideSpec { net, obs, cfg })
 }
 
 /// The planner names `policy_by_name` knows besides `mcts-cX`.
@@ -199,7 +193,11 @@ pub fn policy_by_name(name: &str, planner: &PlannerOptions) -> Result<Policy> {
             } else {
                 Assumption::Belief
             };
-            let guide = guide_from_file(Path::new(path), planner.guide_obs, planner)
+            let cfg = GuideConfig {
+                exploration: planner.guide_exploration,
+                temperature: planner.guide_temperature,
+            };
+            let guide = guide_from_file(Path::new(path), planner.guide_obs, cfg)
                 .with_context(|| format!("--policy {p}"))?;
             let dpw = if assumption == Assumption::TrueModel {
                 deterministic_dpw(planner.dpw())

@@ -477,11 +477,7 @@ pub fn policy_of(
     match p {
         PolicyId::MctsGuided => {
             let path = train_dir(out, PolicyId::BeliefRl, k.unwrap_or(0)).join(POLICY_FILE);
-            let guide = super::policy::guide_from_file(
-                &path,
-                ObsMode::Belief,
-                &super::policy::PlannerOptions::default(),
-            )?;
+            let guide = super::policy::guide_from_file(&path, ObsMode::Belief, Default::default())?;
             let dpw = super::policy::deterministic_dpw(cfg.dpw());
             return Ok(Policy::Planner(
                 PlannerPolicy::new(Assumption::TrueModel, dpw)?.with_guide(guide)?,

@@ -52,6 +52,8 @@ impl Traffic {
 
 /// The desired speeds the `Reference` and `Uniform` draws choose from, m/s (spec 8.1 step 6).
 pub const DESIRED_SPEEDS: [f64; 3] = [4.0, 5.0, 6.0];
+/// The reference code's weights of `DESIRED_SPEEDS` (spec 8.1 step 6).
+pub const REFERENCE_DESIRED_SPEED_WEIGHTS: [f64; 3] = [0.2, 0.3, 0.5];
 
 /// How each main-lane driver's desired speed is drawn (spec 8.1 step 6, paper-versus-code #8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -70,18 +72,26 @@ impl DesiredSpeed {
     pub fn sample(self, rng: &mut crate::rng::Rng) -> f64 {
         use rand::RngExt;
         match self {
-            DesiredSpeed::Reference => {
-                let u: f64 = rng.random();
-                if u < 0.2 {
-                    DESIRED_SPEEDS[0]
-                } else if u < 0.5 {
-                    DESIRED_SPEEDS[1]
-                } else {
-                    DESIRED_SPEEDS[2]
-                }
-            }
+            // The cumulative weights are 0.2 and 0.5 exactly, the reference's thresholds.
+            DesiredSpeed::Reference => crate::rng::inverse_cdf(
+                &DESIRED_SPEEDS,
+                &REFERENCE_DESIRED_SPEED_WEIGHTS,
+                rng.random(),
+            ),
             DesiredSpeed::Uniform => DESIRED_SPEEDS[rng.random_range(0..3usize)],
             DesiredSpeed::Constant(v) => v,
+        }
+    }
+
+    /// The desired speeds a driver can draw, m/s, with their probabilities.
+    pub fn distribution(self) -> (Vec<f64>, Vec<f64>) {
+        match self {
+            DesiredSpeed::Reference => (
+                DESIRED_SPEEDS.to_vec(),
+                REFERENCE_DESIRED_SPEED_WEIGHTS.to_vec(),
+            ),
+            DesiredSpeed::Uniform => (DESIRED_SPEEDS.to_vec(), vec![1.0 / 3.0; 3]),
+            DesiredSpeed::Constant(v) => (vec![v], vec![1.0]),
         }
     }
 
