@@ -6,8 +6,10 @@
 //! (`l{k}.weight` [out, in], `l{k}.bias`, `ln{k}.weight`, `ln{k}.bias`), which `mlp::Mlp` loads
 //! for evaluation.
 
+use crate::lstm::{load8, store8};
 use rand::RngExt;
 use rand_xoshiro::Xoshiro256PlusPlus;
+use wide::f32x8;
 
 /// PyTorch's `nn.LayerNorm` default ε, added to the variance.
 pub const LAYER_NORM_EPS: f32 = 1e-5;
@@ -119,7 +121,14 @@ impl LnMlp {
     pub fn forward(&self, x: &[f32], b: usize, ws: &mut Workspace) {
         ws.ensure(&self.sizes, b);
         let ni = self.inputs();
-        ws.acts[0][..b * ni].copy_from_slice(&x[..b * ni]);
+        let Workspace {
+            acts,
+            xhat,
+            inv_std,
+            row_a,
+            ..
+        } = ws;
+        acts[0][..b * ni].copy_from_slice(&x[..b * ni]);
         for l in 0..self.n_layers() {
             let L {
                 inp,
@@ -128,8 +137,7 @@ impl LnMlp {
                 b: bo,
                 norm,
             } = self.at(l);
-            let last = l + 1 == self.n_layers();
-            let (head, tail) = ws.acts.split_at_mut(l + 1);
+            let (head, tail) = acts.split_at_mut(l + 1);
             let (xin, z) = (&head[l][..b * inp], &mut tail[0][..b * out]);
             faer::linalg::matmul::matmul(
                 faer::MatMut::from_row_major_slice_mut(z, b, out),
@@ -140,20 +148,29 @@ impl LnMlp {
                 faer::Par::Seq,
             );
             let bias = &self.params[bo..bo + out];
-            for (r, zr) in z.chunks_exact_mut(out).enumerate() {
-                for (v, &bb) in zr.iter_mut().zip(bias) {
-                    *v += bb;
+            if l + 1 == self.n_layers() {
+                for zr in z.chunks_exact_mut(out) {
+                    for (v, &bb) in zr.iter_mut().zip(bias) {
+                        *v += bb;
+                    }
                 }
-                if last {
-                    continue;
-                }
-                if let Some(g) = norm {
-                    let (gamma, beta) = self.params[g..g + 2 * out].split_at(out);
-                    let xhat = &mut ws.xhat[l][r * out..(r + 1) * out];
-                    ws.inv_std[l][r] = layer_norm_row(zr, gamma, beta, xhat);
-                }
-                for v in zr.iter_mut() {
-                    *v = v.max(0.0);
+            } else if let Some(g) = norm {
+                let (gamma, beta) = self.params[g..g + 2 * out].split_at(out);
+                bias_norm_relu_rows(
+                    z,
+                    out,
+                    bias,
+                    gamma,
+                    beta,
+                    &mut xhat[l][..b * out],
+                    &mut inv_std[l][..b],
+                    &mut row_a[..b],
+                );
+            } else {
+                for zr in z.chunks_exact_mut(out) {
+                    for (v, &bb) in zr.iter_mut().zip(bias) {
+                        *v = (*v + bb).max(0.0);
+                    }
                 }
             }
         }
@@ -164,13 +181,22 @@ impl LnMlp {
     pub fn backward(&self, d_out: &[f32], b: usize, ws: &mut Workspace, grad: &mut [f32]) {
         let nl = self.n_layers();
         let no = self.outputs();
-        ws.delta[nl][..b * no].copy_from_slice(&d_out[..b * no]);
+        let Workspace {
+            acts,
+            delta,
+            xhat,
+            inv_std,
+            row_a,
+            row_b,
+            ..
+        } = ws;
+        delta[nl][..b * no].copy_from_slice(&d_out[..b * no]);
         for l in (0..nl).rev() {
             let L {
                 inp, out, w, b: bo, ..
             } = self.at(l);
-            let xin = &ws.acts[l][..b * inp];
-            let (dlo, dhi) = ws.delta.split_at_mut(l + 1);
+            let xin = &acts[l][..b * inp];
+            let (dlo, dhi) = delta.split_at_mut(l + 1);
             let dz = &dhi[0][..b * out];
             let (gw, gb) = grad[w..bo + out].split_at_mut(inp * out);
             // dW = Xᵀ·dZ, db = Σ_r dZ[r].
@@ -203,27 +229,24 @@ impl LnMlp {
                 faer::Par::Seq,
             );
             let below = self.at(l - 1);
+            // A select, not a conditional store: masked stores are slow on AMD.
             for (d, &a) in da.iter_mut().zip(xin) {
-                if a <= 0.0 {
-                    *d = 0.0;
-                }
+                *d = if a <= 0.0 { 0.0 } else { *d };
             }
             if let Some(g) = below.norm {
                 let n = below.out;
                 let (ggam, gbet) = grad[g..g + 2 * n].split_at_mut(n);
-                ggam.fill(0.0);
-                gbet.fill(0.0);
-                let gamma = &self.params[g..g + n];
-                for r in 0..b {
-                    layer_norm_row_backward(
-                        &mut da[r * n..(r + 1) * n],
-                        &ws.xhat[l - 1][r * n..(r + 1) * n],
-                        ws.inv_std[l - 1][r],
-                        gamma,
-                        ggam,
-                        gbet,
-                    );
-                }
+                norm_rows_backward(
+                    da,
+                    n,
+                    &xhat[l - 1][..b * n],
+                    &inv_std[l - 1][..b],
+                    &self.params[g..g + n],
+                    ggam,
+                    gbet,
+                    &mut row_a[..b],
+                    &mut row_b[..b],
+                );
             }
         }
     }
@@ -263,49 +286,145 @@ impl LnMlp {
 // A destructuring alias that keeps the layer arithmetic above on one line.
 use Layer as L;
 
-/// LayerNorm of one row in place: z ← γ·x̂ + β with x̂ = (z − μ)/√(σ² + ε); x̂ is kept for the
-/// backward pass and 1/√(σ² + ε) returned. The mean and variance are accumulated in f64 so
-/// that rows of nearly equal values do not lose their variance to cancellation.
-#[inline]
-pub fn layer_norm_row(z: &mut [f32], gamma: &[f32], beta: &[f32], xhat: &mut [f32]) -> f32 {
-    let n = z.len() as f64;
-    let mean = z.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = z.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
-    let inv = 1.0 / (var + LAYER_NORM_EPS as f64).sqrt();
-    for k in 0..z.len() {
-        let xh = ((z[k] as f64 - mean) * inv) as f32;
-        xhat[k] = xh;
-        z[k] = gamma[k].mul_add(xh, beta[k]);
+/// Bias, LayerNorm and ReLU of `z`'s rows of `width` in place: z ← max(0, γ·x̂ + β) with
+/// x̂ = (z + bias − μ)/√(σ² + ε), x̂ kept in `xhat` and 1/√(σ² + ε) in `inv_std` for the
+/// backward pass; `mean` is scratch, one per row. Each row's two passes (μ, then Σ(z − μ)²)
+/// run in 8 f32 lanes summed in a fixed order, so the variance never comes from E[z²] − μ²
+/// (rows of nearly equal values keep it) and no operation is fused (the bits do not depend on
+/// the instruction set). The rows go through each pass together, which lets the CPU overlap
+/// their reductions.
+#[allow(clippy::too_many_arguments)]
+pub fn bias_norm_relu_rows(
+    z: &mut [f32],
+    width: usize,
+    bias: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    xhat: &mut [f32],
+    inv_std: &mut [f32],
+    mean: &mut [f32],
+) {
+    let n = width;
+    let lanes = n - n % 8;
+    let inv_n = 1.0 / n as f32;
+    for (zr, m) in z.chunks_exact_mut(n).zip(mean.iter_mut()) {
+        let mut acc = f32x8::ZERO;
+        for o in (0..lanes).step_by(8) {
+            let v = load8(zr, o) + load8(bias, o);
+            store8(zr, o, v);
+            acc += v;
+        }
+        let mut tail = 0.0f32;
+        for k in lanes..n {
+            zr[k] += bias[k];
+            tail += zr[k];
+        }
+        *m = (sum8(acc) + tail) * inv_n;
     }
-    inv as f32
+    for ((zr, &m), inv) in z.chunks_exact(n).zip(mean.iter()).zip(inv_std.iter_mut()) {
+        let m8 = f32x8::splat(m);
+        let mut acc = f32x8::ZERO;
+        for o in (0..lanes).step_by(8) {
+            let c = load8(zr, o) - m8;
+            acc += c * c;
+        }
+        let tail: f32 = zr[lanes..].iter().map(|&v| (v - m) * (v - m)).sum();
+        *inv = (sum8(acc) + tail) * inv_n;
+    }
+    for inv in inv_std.iter_mut() {
+        *inv = 1.0 / (*inv + LAYER_NORM_EPS).sqrt();
+    }
+    let zero = f32x8::ZERO;
+    for (((zr, xr), &m), &inv) in z
+        .chunks_exact_mut(n)
+        .zip(xhat.chunks_exact_mut(n))
+        .zip(mean.iter())
+        .zip(inv_std.iter())
+    {
+        let (m8, i8) = (f32x8::splat(m), f32x8::splat(inv));
+        for o in (0..lanes).step_by(8) {
+            let xh = (load8(zr, o) - m8) * i8;
+            store8(xr, o, xh);
+            store8(zr, o, (load8(gamma, o) * xh + load8(beta, o)).max(zero));
+        }
+        for k in lanes..n {
+            let xh = (zr[k] - m) * inv;
+            xr[k] = xh;
+            zr[k] = (gamma[k] * xh + beta[k]).max(0.0);
+        }
+    }
 }
 
-/// Back through one row's LayerNorm: `d` holds ∂L/∂y on entry and ∂L/∂z on return, with
-/// ∂L/∂z = (1/σ)·(g − mean(g) − x̂·mean(g·x̂)) where g = γ·∂L/∂y; γ's and β's gradients are
-/// accumulated into `ggam` and `gbet`.
-#[inline]
-pub fn layer_norm_row_backward(
+/// The sum of 8 lanes in one fixed order (wide's `reduce_add` orders them by instruction set).
+#[inline(always)]
+fn sum8(x: f32x8) -> f32 {
+    let a = x.to_array();
+    ((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]))
+}
+
+/// Back through the LayerNorm of each row of `width`: `d` holds ∂L/∂y on entry and ∂L/∂z on
+/// return, with ∂L/∂z = (1/σ)·(g − mean(g) − x̂·mean(g·x̂)) where g = γ·∂L/∂y; γ's and β's
+/// gradients are summed over the rows into `ggam` and `gbet` (overwritten). `mean_g` and
+/// `mean_gx` are scratch, one per row. In 8 f32 lanes, unfused, as the forward.
+#[allow(clippy::too_many_arguments)]
+pub fn norm_rows_backward(
     d: &mut [f32],
+    width: usize,
     xhat: &[f32],
-    inv_std: f32,
+    inv_std: &[f32],
     gamma: &[f32],
     ggam: &mut [f32],
     gbet: &mut [f32],
+    mean_g: &mut [f32],
+    mean_gx: &mut [f32],
 ) {
-    let n = d.len() as f32;
-    let (mut mean_g, mut mean_gx) = (0.0f32, 0.0f32);
-    for k in 0..d.len() {
-        ggam[k] = d[k].mul_add(xhat[k], ggam[k]);
-        gbet[k] += d[k];
-        let g = gamma[k] * d[k];
-        mean_g += g;
-        mean_gx = g.mul_add(xhat[k], mean_gx);
-        d[k] = g;
+    let n = width;
+    let lanes = n - n % 8;
+    let inv_n = 1.0 / n as f32;
+    ggam.fill(0.0);
+    gbet.fill(0.0);
+    for (((dr, xr), mg), mgx) in d
+        .chunks_exact_mut(n)
+        .zip(xhat.chunks_exact(n))
+        .zip(mean_g.iter_mut())
+        .zip(mean_gx.iter_mut())
+    {
+        let (mut sg, mut sgx) = (f32x8::ZERO, f32x8::ZERO);
+        for o in (0..lanes).step_by(8) {
+            let (dk, xk) = (load8(dr, o), load8(xr, o));
+            store8(ggam, o, load8(ggam, o) + dk * xk);
+            store8(gbet, o, load8(gbet, o) + dk);
+            let g = load8(gamma, o) * dk;
+            sg += g;
+            sgx += g * xk;
+            store8(dr, o, g);
+        }
+        let (mut tg, mut tgx) = (0.0f32, 0.0f32);
+        for k in lanes..n {
+            ggam[k] += dr[k] * xr[k];
+            gbet[k] += dr[k];
+            let g = gamma[k] * dr[k];
+            tg += g;
+            tgx += g * xr[k];
+            dr[k] = g;
+        }
+        *mg = (sum8(sg) + tg) * inv_n;
+        *mgx = (sum8(sgx) + tgx) * inv_n;
     }
-    mean_g /= n;
-    mean_gx /= n;
-    for k in 0..d.len() {
-        d[k] = inv_std * (d[k] - mean_g - xhat[k] * mean_gx);
+    for ((((dr, xr), &mg), &mgx), &inv) in d
+        .chunks_exact_mut(n)
+        .zip(xhat.chunks_exact(n))
+        .zip(mean_g.iter())
+        .zip(mean_gx.iter())
+        .zip(inv_std.iter())
+    {
+        let (i8, g8, gx8) = (f32x8::splat(inv), f32x8::splat(mg), f32x8::splat(mgx));
+        for o in (0..lanes).step_by(8) {
+            store8(dr, o, i8 * (load8(dr, o) - g8 - load8(xr, o) * gx8));
+        }
+        for k in lanes..n {
+            dr[k] = inv * (dr[k] - mg - xr[k] * mgx);
+        }
     }
 }
 
@@ -317,6 +436,9 @@ pub struct Workspace {
     delta: Vec<Vec<f32>>,
     xhat: Vec<Vec<f32>>,
     inv_std: Vec<Vec<f32>>,
+    /// per-row scratch of the normalisation passes
+    row_a: Vec<f32>,
+    row_b: Vec<f32>,
     batch: usize,
     sizes: Vec<usize>,
 }
@@ -328,6 +450,8 @@ impl Workspace {
             self.delta = sizes.iter().map(|&s| vec![0.0; s * b]).collect();
             self.xhat = sizes[1..].iter().map(|&s| vec![0.0; s * b]).collect();
             self.inv_std = sizes[1..].iter().map(|_| vec![0.0; b]).collect();
+            self.row_a = vec![0.0; b];
+            self.row_b = vec![0.0; b];
             self.batch = b;
             self.sizes = sizes.to_vec();
         }
@@ -417,18 +541,37 @@ mod tests {
 
     #[test]
     fn a_normalised_row_has_zero_mean_and_unit_variance_before_the_affine_map() {
-        let mut z = vec![3.0f32, 1.0, -2.0, 6.0];
-        let mut xhat = vec![0.0; 4];
-        let inv = layer_norm_row(&mut z, &[1.0; 4], &[0.0; 4], &mut xhat);
-        let mean: f32 = xhat.iter().sum::<f32>() / 4.0;
-        let var: f32 = xhat.iter().map(|v| v * v).sum::<f32>() / 4.0;
-        assert!(
-            mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-4,
-            "{mean} {var}"
+        // Two rows, the second of 11 values (one block of 8 lanes and a tail of 3).
+        let first = [3.0f32, 1.0, -2.0, 6.0];
+        let mut z = first.to_vec();
+        let (mut xhat, mut inv, mut mean) = (vec![0.0; 4], vec![0.0; 1], vec![0.0; 1]);
+        bias_norm_relu_rows(
+            &mut z, 4, &[0.0; 4], &[1.0; 4], &[0.0; 4], &mut xhat, &mut inv, &mut mean,
         );
+        let m: f32 = xhat.iter().sum::<f32>() / 4.0;
+        let var: f32 = xhat.iter().map(|v| v * v).sum::<f32>() / 4.0;
+        assert!(m.abs() < 1e-6 && (var - 1.0).abs() < 1e-4, "{m} {var}");
         // σ² of [3, 1, -2, 6] is 8.5.
-        assert!((inv - 1.0 / (8.5f32 + 1e-5).sqrt()).abs() < 1e-7);
-        assert_eq!(z, xhat);
+        assert!((inv[0] - 1.0 / (8.5f32 + 1e-5).sqrt()).abs() < 1e-7);
+        let relu: Vec<f32> = xhat.iter().map(|v| v.max(0.0)).collect();
+        assert_eq!(z, relu);
+        // Nearly equal values keep their variance (two passes, not E[z²] − μ²), and a bias
+        // shifts nothing but μ.
+        let row: Vec<f32> = (0..11).map(|k| 1000.0 + k as f32 * 1e-2).collect();
+        let mut z = [row.clone(), row].concat();
+        let bias: Vec<f32> = vec![-1000.0; 11];
+        let (mut xhat, mut inv, mut mean) = (vec![0.0; 22], vec![0.0; 2], vec![0.0; 2]);
+        let (g, b) = (vec![1.0; 11], vec![0.0; 11]);
+        bias_norm_relu_rows(&mut z, 11, &bias, &g, &b, &mut xhat, &mut inv, &mut mean);
+        // σ² of 0, 0.01, ..., 0.1 is 0.01² · 10; 1/inv is √(σ² + ε)
+        let sd = (1e-4f64 * 10.0 + 1e-5).sqrt();
+        assert!(
+            ((1.0 / inv[0] as f64) - sd).abs() < 1e-4,
+            "{}",
+            1.0 / inv[0]
+        );
+        assert_eq!(xhat[..11], xhat[11..]);
+        assert!((xhat[10] as f64 - 0.05 / sd).abs() < 2e-2, "{}", xhat[10]);
     }
 
     #[test]

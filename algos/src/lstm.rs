@@ -110,13 +110,13 @@ fn tanh8(x: f32x8) -> f32x8 {
 
 /// The 8 values of `v` from `o`.
 #[inline(always)]
-fn load8(v: &[f32], o: usize) -> f32x8 {
+pub(crate) fn load8(v: &[f32], o: usize) -> f32x8 {
     f32x8::from(<[f32; 8]>::try_from(&v[o..o + 8]).expect("8 lanes"))
 }
 
 /// Write `x` to the 8 values of `v` from `o`.
 #[inline(always)]
-fn store8(v: &mut [f32], o: usize, x: f32x8) {
+pub(crate) fn store8(v: &mut [f32], o: usize, x: f32x8) {
     v[o..o + 8].copy_from_slice(&x.to_array());
 }
 

@@ -454,18 +454,35 @@ impl OptimizerState {
                 }
             }
         };
-        for ((p, &g), (m, v)) in params
+        // One loop per rule, so that each is a straight vector loop (sqrt and division in 8
+        // lanes); every parameter sees the same operations as in a scalar loop.
+        let moments = params
             .iter_mut()
             .zip(grad)
-            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
-        {
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()));
+        let moment = |g: f32, m: &mut f32, v: &mut f32| {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= match rule {
-                Rule::Adam { step, sqrt_c2 } => step * *m / (v.sqrt() / sqrt_c2 + eps),
-                Rule::Rectified { step } => step * *m / (v.sqrt() + eps),
-                Rule::Momentum { step } => step * *m,
-            };
+        };
+        match rule {
+            Rule::Adam { step, sqrt_c2 } => {
+                for ((p, &g), (m, v)) in moments {
+                    moment(g, m, v);
+                    *p -= step * *m / (v.sqrt() / sqrt_c2 + eps);
+                }
+            }
+            Rule::Rectified { step } => {
+                for ((p, &g), (m, v)) in moments {
+                    moment(g, m, v);
+                    *p -= step * *m / (v.sqrt() + eps);
+                }
+            }
+            Rule::Momentum { step } => {
+                for ((p, &g), (m, v)) in moments {
+                    moment(g, m, v);
+                    *p -= step * *m;
+                }
+            }
         }
     }
 }
@@ -474,7 +491,18 @@ impl OptimizerState {
 /// max / (norm + 1e-6) when that is below 1; `max` = 0: no clipping). `None` for a
 /// non-finite norm (nothing is scaled).
 pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
-    let norm = grad.iter().map(|&g| (g as f64).powi(2)).sum::<f64>().sqrt();
+    // Eight running sums in f64 (a vector loop), added in a fixed order.
+    let mut acc = [0.0f64; 8];
+    let chunks = grad.chunks_exact(8);
+    let tail: f64 = chunks.remainder().iter().map(|&g| (g as f64).powi(2)).sum();
+    for c in chunks {
+        for (a, &g) in acc.iter_mut().zip(c) {
+            *a += (g as f64) * (g as f64);
+        }
+    }
+    let norm =
+        (((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7])) + tail)
+            .sqrt();
     if !norm.is_finite() {
         return None;
     }
@@ -543,7 +571,7 @@ pub struct Pqn {
     gather: Vec<f32>,
     gather_env: Vec<usize>,
     order: Vec<u32>,
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
 impl Pqn {
@@ -580,11 +608,13 @@ impl Pqn {
             })
             .collect();
         let pool = (threads > 1).then(|| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .thread_name(|i| format!("coopmerge-pqn-{i}"))
-                .build()
-                .expect("cannot start the rayon thread pool")
+            std::sync::Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("coopmerge-pqn-{i}"))
+                    .build()
+                    .expect("cannot start the rayon thread pool"),
+            )
         });
         Ok(Pqn {
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
@@ -848,7 +878,13 @@ impl Learner for Pqn {
         if self.rollout.len < self.cfg.num_steps {
             return Ok(None);
         }
-        let loss = self.learn();
+        // The whole update runs on a worker of the pool, so that each step's shards are split
+        // between that worker and the others, instead of the calling thread handing all of
+        // them over and waiting, step after step.
+        let loss = match self.pool.clone() {
+            Some(pool) => pool.install(|| self.learn()),
+            None => self.learn(),
+        };
         self.rollout.len = 0;
         loss.map(Some)
     }
@@ -1262,6 +1298,36 @@ mod tests {
         let e = p.update().unwrap_err();
         assert!(e.to_string().contains("non-finite loss or gradient"), "{e}");
         assert_eq!(p.net.params, before);
+    }
+
+    #[test]
+    fn the_global_norm_is_the_l2_norm_and_clipping_scales_to_it() {
+        // 19 values: two blocks of the eight running sums and a tail of three.
+        let g: Vec<f32> = (0..19).map(|k| (k as f32 - 9.0) * 0.25).collect();
+        let exact = g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt();
+        let mut below = g.clone();
+        let norm = clip_global_norm(&mut below, 100.0).unwrap();
+        assert!((norm - exact).abs() <= 1e-12 * exact, "{norm} vs {exact}");
+        assert_eq!(below, g, "a gradient under the limit is left alone");
+        let mut above = g.clone();
+        clip_global_norm(&mut above, 1.0).unwrap();
+        let clipped = above
+            .iter()
+            .map(|&x| (x as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!((clipped - 1.0).abs() < 1e-5, "{clipped}");
+        let mut off = g.clone();
+        clip_global_norm(&mut off, 0.0).unwrap();
+        assert_eq!(off, g, "0 turns clipping off");
+        let mut bad = g.clone();
+        bad[17] = f32::NAN;
+        assert!(clip_global_norm(&mut bad, 1.0).is_none());
+        assert_eq!(
+            bad[..17],
+            g[..17],
+            "nothing is scaled when the norm is not finite"
+        );
     }
 
     #[test]

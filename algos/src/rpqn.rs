@@ -32,6 +32,8 @@ pub struct RecurrentPqn {
     obs_dim: usize,
     n_actions: usize,
     threads: usize,
+    /// the workers of `update` (threads > 1), which runs on one of them (as `Pqn`)
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     opt: OptimizerState,
     grad: Vec<f32>,
     rollout: Rollout,
@@ -129,6 +131,15 @@ impl RecurrentPqn {
             obs_dim,
             n_actions,
             threads,
+            pool: (threads > 1).then(|| {
+                std::sync::Arc::new(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .thread_name(|i| format!("coopmerge-rpqn-{i}"))
+                        .build()
+                        .expect("cannot start the rayon thread pool"),
+                )
+            }),
             cfg,
         })
     }
@@ -388,7 +399,12 @@ impl Learner for RecurrentPqn {
         if self.rollout.len < self.cfg.num_steps {
             return Ok(None);
         }
-        let loss = self.learn();
+        // On a worker of the learner's pool, so that each `join` of the backward pass runs one
+        // half on the calling thread instead of handing both to the global pool and waiting.
+        let loss = match self.pool.clone() {
+            Some(pool) => pool.install(|| self.learn()),
+            None => self.learn(),
+        };
         self.rollout.len = 0;
         loss.map(Some)
     }

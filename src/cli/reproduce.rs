@@ -42,6 +42,9 @@ pub struct ReproduceArgs {
     /// evaluation worker threads (reproduce.threads)
     #[arg(long)]
     threads: Option<usize>,
+    /// trainings run at once (reproduce.parallel); results do not depend on it
+    #[arg(long)]
+    parallel: Option<usize>,
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
@@ -51,6 +54,8 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             .map(|k| Ok(("reproduce.seeds", int("--seeds", k as u64)?))),
         a.threads
             .map(|t| Ok(("reproduce.threads", int("--threads", t as u64)?))),
+        a.parallel
+            .map(|t| Ok(("reproduce.parallel", int("--parallel", t as u64)?))),
     ];
     let mut values = a.preset.map(Preset::values).unwrap_or_default();
     values.extend(flags.into_iter().flatten().collect::<Result<Vec<_>>>()?);

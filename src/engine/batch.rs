@@ -684,32 +684,37 @@ impl Chunk {
         n_max: usize,
     ) -> [Evidence; LANES] {
         let n_max = self.live_slots(n_max);
-        let mut model = *self;
+        // One copy of the chunk (3 kB) is the model: the assumed parameters, then the common
+        // prediction, then each alternative scene in place. A copy per scene was a fifth of
+        // the belief-on step.
+        let mut common = *self;
         for k in 0..n_max {
-            model.cooperation[k] = F::splat(1.0);
-            model.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
+            common.cooperation[k] = F::splat(1.0);
+            common.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
         }
         // c = 0 never yields (spec 5.3 notes): the plain IDM is every car's no-yield acceleration.
-        let (a_yes, a_no) = model.accelerations_and_idm(cfg, n_max);
-        let mut common = model;
+        let (a_yes, a_no) = common.accelerations_and_idm(cfg, n_max);
         common.advance(actions, &a_yes, cfg, n_max);
         let y = next.features_raw(false, n_max);
         let sq = simd::squared_distance(&y, &common.features_raw(false, n_max)).to_array();
-        let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - model.ego_s) / model.ego_v).to_array();
+        let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - self.ego_s) / self.ego_v).to_array();
         let mut out: [Evidence; LANES] =
             std::array::from_fn(|l| Evidence::new(likelihood_of(sq[l]), ttm_b[l]));
         let m = actions.len();
         // Slot k holds a different car in each lane: the evidence is indexed by car id.
         let mut id = [0; LANES];
         for k in 0..n_max {
-            let (s_prev, v_prev) = (self.car_s[k].to_array(), self.car_v[k].to_array());
+            let s_prev = self.car_s[k].to_array();
+            // The four lanes' times to the merge point in one division (an empty slot's
+            // quotient is never read).
+            let ttm = ((F::splat(MAIN_LANE_LENGTH) - self.car_s[k]) / self.car_v[k]).to_array();
             let (a_n, a_y) = (a_no[k].to_array(), common.car_a[k].to_array());
             let ids = self.car_id[k].to_array();
             let mut differs = [false; LANES];
             for l in 0..m {
                 if s_prev[l] != f64::INFINITY {
                     id[l] = ids[l] as usize;
-                    out[l].ttm_a[id[l]] = (MAIN_LANE_LENGTH - s_prev[l]) / v_prev[l];
+                    out[l].ttm_a[id[l]] = ttm[l];
                     differs[l] = a_n[l].to_bits() != a_y[l].to_bits();
                 }
             }
@@ -719,14 +724,25 @@ impl Chunk {
             // The alternative scenes of car k in every lane where it matters, in one SIMD pass:
             // the common prediction with car k moved under its no-yield acceleration.
             let mask = F::new(differs.map(|d| if d { f64::from_bits(u64::MAX) } else { 0.0 }));
-            let mut alt = common;
             let (mut s_k, mut v_k, mut a_k) = ([self.car_s[k]], [self.car_v[k]], [F::ZERO]);
             simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[a_no[k]]);
-            alt.car_s[k] = mask.select(s_k[0], common.car_s[k]);
-            alt.car_v[k] = mask.select(v_k[0], common.car_v[k]);
-            alt.car_a[k] = mask.select(a_k[0], common.car_a[k]);
-            alt.tie_free = 0;
-            let sq_alt = simd::squared_distance(&y, &alt.features_raw(false, n_max)).to_array();
+            let kept = (
+                common.car_s[k],
+                common.car_v[k],
+                common.car_a[k],
+                common.tie_free,
+            );
+            common.car_s[k] = mask.select(s_k[0], kept.0);
+            common.car_v[k] = mask.select(v_k[0], kept.1);
+            common.car_a[k] = mask.select(a_k[0], kept.2);
+            common.tie_free = 0;
+            let sq_alt = simd::squared_distance(&y, &common.features_raw(false, n_max)).to_array();
+            (
+                common.car_s[k],
+                common.car_v[k],
+                common.car_a[k],
+                common.tie_free,
+            ) = kept;
             for l in (0..m).filter(|&l| differs[l]) {
                 out[l].l_no[id[l]] = likelihood_of(sq_alt[l]);
                 out[l].differs[id[l]] = true;

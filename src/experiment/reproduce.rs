@@ -35,6 +35,8 @@ use coopmerge_algos::stats::mean_interval;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
 use std::time::Instant;
 
 /// The shipped config; its values are the defaults (a test checks they agree).
@@ -53,6 +55,9 @@ pub struct Settings {
     pub eval_seed: u64,
     /// worker threads for evaluations (results do not depend on it)
     pub threads: usize,
+    /// trainings run at once, each on `train.threads` threads (results do not depend on it;
+    /// the learners of the paper's rows use one thread each, so 2 fills a 2-core machine)
+    pub parallel: usize,
     /// the policies to run, by name
     pub policies: Vec<String>,
     /// the figures show the first evaluation episode from this index on in which belief RL
@@ -72,6 +77,7 @@ impl Default for Settings {
             eval_episodes: 1000,
             eval_seed: 2019,
             threads: 2,
+            parallel: 2,
             policies: PolicyId::PAPER
                 .iter()
                 .map(|p| p.name().to_string())
@@ -252,6 +258,12 @@ impl ReproduceConfig {
             "reproduce.threads must be in 1..={}, got {}",
             crate::par::MAX_THREADS,
             r.threads
+        );
+        ensure!(
+            crate::par::threads_ok(r.parallel),
+            "reproduce.parallel must be in 1..={}, got {}",
+            crate::par::MAX_THREADS,
+            r.parallel
         );
         ensure!(
             self.quick.steps >= 1 && self.quick.eval_episodes >= 1,
@@ -1014,6 +1026,9 @@ pub fn reproduce(
             old.reproduce.seeds = cfg.reproduce.seeds;
             old.reproduce.policies = cfg.reproduce.policies.clone();
             old.reproduce.extended = cfg.reproduce.extended;
+            // How many workers run the stages changes no result.
+            old.reproduce.threads = cfg.reproduce.threads;
+            old.reproduce.parallel = cfg.reproduce.parallel;
             Ok(())
         },
         |_| {
@@ -1032,32 +1047,66 @@ pub fn reproduce(
     let total = Instant::now();
 
     let learned = cfg.trained()?;
-    let n_train = learned.len() * cfg.reproduce.seeds;
+    let trainings: Vec<(usize, PolicyId)> = (0..cfg.reproduce.seeds)
+        .flat_map(|k| learned.iter().map(move |&p| (k, p)))
+        .collect();
+    let n_train = trainings.len();
+    let at_once = cfg.reproduce.parallel.min(n_train).max(1);
     obs.note(&format!(
-        "== stage 1/3: training {} policies x {} seed(s), {} env steps each",
+        "== stage 1/3: training {} policies x {} seed(s), {} env steps each, {at_once} at a time",
         learned.len(),
         cfg.reproduce.seeds,
         cfg.train.steps
     ));
-    let mut i = 0;
-    for k in 0..cfg.reproduce.seeds {
-        for &p in &learned {
-            i += 1;
-            let t = Instant::now();
-            train_stage(
-                cfg,
-                out,
-                p,
-                k,
-                &format!("[{i}/{n_train}] train {} seed {k}", p.name()),
-                obs,
-            )?;
-            timings.push((
-                format!("train {} seed {k}", p.name()),
-                t.elapsed().as_secs_f64(),
-            ));
+    // Each training is a function of its own config and seed: running several at once changes
+    // their wall times, never their results. After a failure no new training starts; the
+    // running ones finish (and stay resumable); the first failure in job order is returned as
+    // it was raised, any other is noted.
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let done: Mutex<Vec<(usize, String, f64)>> = Mutex::new(Vec::new());
+    let failures: Mutex<Vec<(usize, String, ExperimentError)>> = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..at_once {
+            scope.spawn(|| loop {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(k, p)) = trainings.get(i) else {
+                    break;
+                };
+                let label = format!("[{}/{n_train}] train {} seed {k}", i + 1, p.name());
+                let t = Instant::now();
+                match train_stage(cfg, out, p, k, &label, obs) {
+                    Ok(()) => done.lock().expect("no panics hold it").push((
+                        i,
+                        format!("train {} seed {k}", p.name()),
+                        t.elapsed().as_secs_f64(),
+                    )),
+                    Err(e) => {
+                        stop.store(true, Ordering::Relaxed);
+                        failures
+                            .lock()
+                            .expect("no panics hold it")
+                            .push((i, label, e));
+                    }
+                }
+            });
         }
+    });
+    let mut failures = failures.into_inner().expect("threads joined");
+    failures.sort_by_key(|f| f.0);
+    let mut failures = failures.into_iter();
+    if let Some((_, _, first)) = failures.next() {
+        for (_, label, e) in failures {
+            obs.note(&format!("{label} failed too: {e}"));
+        }
+        return Err(first);
     }
+    let mut done = done.into_inner().expect("threads joined");
+    done.sort_by_key(|d| d.0);
+    timings.extend(done.into_iter().map(|(_, name, secs)| (name, secs)));
 
     let jobs: Vec<(PolicyId, Option<usize>)> = policies
         .iter()
