@@ -23,6 +23,7 @@ use rand::{RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 use std::path::Path;
+use std::sync::Arc;
 
 /// Rows per shard of a batched forward or gradient: fixed, so that results do not depend on
 /// the thread count (a shard is the unit of work a thread takes).
@@ -516,6 +517,32 @@ pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
     Some(norm)
 }
 
+/// The worker threads of a learner's update (none for one thread: the caller's).
+pub(crate) fn learner_pool(threads: usize, name: &'static str) -> Option<Arc<rayon::ThreadPool>> {
+    (threads > 1).then(|| {
+        Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(move |i| format!("coopmerge-{name}-{i}"))
+                .build()
+                .expect("cannot start the rayon thread pool"),
+        )
+    })
+}
+
+/// Run `f` (a whole update) on a worker of `pool`, or here without one. On a worker, each
+/// parallel step splits its work between that worker and the others; from outside, the calling
+/// thread would hand every step's work over and wait for it, step after step.
+pub(crate) fn on_pool<R: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    f: impl FnOnce() -> R + Send,
+) -> R {
+    match pool {
+        Some(pool) => pool.install(f),
+        None => f(),
+    }
+}
+
 /// Shuffle `order` in place (Fisher-Yates) with the learner's own stream.
 pub(crate) fn shuffle(order: &mut [u32], rng: &mut Xoshiro256PlusPlus) {
     for i in (1..order.len()).rev() {
@@ -571,7 +598,7 @@ pub struct Pqn {
     gather: Vec<f32>,
     gather_env: Vec<usize>,
     order: Vec<u32>,
-    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 impl Pqn {
@@ -607,15 +634,7 @@ impl Pqn {
                 ..Shard::default()
             })
             .collect();
-        let pool = (threads > 1).then(|| {
-            std::sync::Arc::new(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .thread_name(|i| format!("coopmerge-pqn-{i}"))
-                    .build()
-                    .expect("cannot start the rayon thread pool"),
-            )
-        });
+        let pool = learner_pool(threads, "pqn");
         Ok(Pqn {
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
             opt: OptimizerState::new(np),
@@ -878,13 +897,8 @@ impl Learner for Pqn {
         if self.rollout.len < self.cfg.num_steps {
             return Ok(None);
         }
-        // The whole update runs on a worker of the pool, so that each step's shards are split
-        // between that worker and the others, instead of the calling thread handing all of
-        // them over and waiting, step after step.
-        let loss = match self.pool.clone() {
-            Some(pool) => pool.install(|| self.learn()),
-            None => self.learn(),
-        };
+        let pool = self.pool.clone();
+        let loss = on_pool(pool.as_deref(), || self.learn());
         self.rollout.len = 0;
         loss.map(Some)
     }

@@ -16,8 +16,8 @@ use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerError, LearnerMetrics};
 use crate::lstm::{RecurrentQNet, RecurrentShape, Workspace};
 use crate::pqn::{
-    check_permutation, clip_global_norm, learning_rate, shuffle, write_checkpoint, OptimizerState,
-    PqnConfig, PqnConfigError, Rollout, RolloutMeta,
+    check_permutation, clip_global_norm, learner_pool, learning_rate, on_pool, shuffle,
+    write_checkpoint, OptimizerState, PqnConfig, PqnConfigError, Rollout, RolloutMeta,
 };
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -131,15 +131,7 @@ impl RecurrentPqn {
             obs_dim,
             n_actions,
             threads,
-            pool: (threads > 1).then(|| {
-                std::sync::Arc::new(
-                    rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
-                        .thread_name(|i| format!("coopmerge-rpqn-{i}"))
-                        .build()
-                        .expect("cannot start the rayon thread pool"),
-                )
-            }),
+            pool: learner_pool(threads, "rpqn"),
             cfg,
         })
     }
@@ -399,12 +391,10 @@ impl Learner for RecurrentPqn {
         if self.rollout.len < self.cfg.num_steps {
             return Ok(None);
         }
-        // On a worker of the learner's pool, so that each `join` of the backward pass runs one
-        // half on the calling thread instead of handing both to the global pool and waiting.
-        let loss = match self.pool.clone() {
-            Some(pool) => pool.install(|| self.learn()),
-            None => self.learn(),
-        };
+        // On a worker of the learner's pool: each `join` of the backward pass then runs one
+        // half on this thread, where it went to rayon's global pool and waited.
+        let pool = self.pool.clone();
+        let loss = on_pool(pool.as_deref(), || self.learn());
         self.rollout.len = 0;
         loss.map(Some)
     }
