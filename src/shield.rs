@@ -137,7 +137,7 @@ pub fn colliding_interval(lane: Lane, s: f64) -> Option<(f64, f64)> {
             // of the four axes the projections overlap for x in an interval (or for all x or
             // none), and the rectangles touch where all four do.
             let (px, py, _) = global_pose(lane, s);
-            let (c, sn) = (MERGE_LANE_HEADING.cos(), MERGE_LANE_HEADING.sin());
+            let (c, sn) = crate::model::collision::cos_sin(MERGE_LANE_HEADING);
             // Projection radii: the car (heading 0) and the ego (heading θ) on each axis.
             let r_x = L + (L * c + W * sn); // axis (1, 0)
             let r_y = W + (L * sn + W * c); // axis (0, 1): independent of x

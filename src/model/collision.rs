@@ -16,7 +16,7 @@ pub type Pose = (f64, f64, f64);
 /// from a cache: the same bits as computing them, without the trigonometry that dominated the
 /// planner's collision tests.
 #[inline]
-fn cos_sin(h: f64) -> (f64, f64) {
+pub fn cos_sin(h: f64) -> (f64, f64) {
     static RAMP: std::sync::OnceLock<(f64, f64)> = std::sync::OnceLock::new();
     if h.to_bits() == 0 {
         (1.0, 0.0)
