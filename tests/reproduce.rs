@@ -1,15 +1,20 @@
 //! `coopmerge reproduce` and `coopmerge render` on a tiny budget: every output file, the seven
-//! rows beside the paper's numbers, resuming without redoing a stage, refusing a changed config
+//! rows beside the paper's numbers and the three PQN rows beside them, resuming without redoing a stage, refusing a changed config
 //! or a bad key, and renders of a scene and of a run's episode.
 
 use std::path::Path;
 mod common;
 use common::{coopmerge, ok};
 
-/// A budget of seconds: 3000 training steps, 6 episodes, planners of 4 iterations.
-const TINY: [&str; 10] = [
+/// A budget of seconds: 3000 training steps (PQN's on 16 envs), 6 episodes, planners of 4
+/// iterations.
+const TINY: [&str; 14] = [
     "--set",
     "quick.steps=3000",
+    "--set",
+    "quick.pqn_steps=3000",
+    "--set",
+    "pqn_rows.envs=16",
     "--set",
     "quick.eval_episodes=6",
     "--set",
@@ -49,8 +54,10 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
         "trajectory.svg",
         "episode.gif",
         "train/belief-rl-seed0/policy.safetensors",
+        "train/belief-pqn-seed0/policy.safetensors",
         "eval/mcts-c0.5.json",
         "eval/rl-seed0.json",
+        "eval/pqn-fo-seed0.json",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -74,9 +81,25 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
             "mcts-c0.5",
             "rl-fo",
             "rl",
-            "belief-rl"
+            "belief-rl",
+            "pqn-fo",
+            "pqn",
+            "belief-pqn"
         ]
     );
+    // The PQN rows are PQN's: its config, its budget, no paper values.
+    let pqn_cfg = std::fs::read_to_string(out.join("train/pqn-seed0/config.toml")).unwrap();
+    assert!(
+        pqn_cfg.contains("algo = \"pqn\"") && pqn_cfg.contains("envs = 16"),
+        "{pqn_cfg}"
+    );
+    let rl_cfg = std::fs::read_to_string(out.join("train/rl-seed0/config.toml")).unwrap();
+    assert!(rl_cfg.contains("algo = \"ddqn\""), "{rl_cfg}");
+    assert_eq!(json["pqn_train_steps"], 3000);
+    for r in &rows[7..10] {
+        assert!(r["paper_avg_steps"].is_null() && r["label"].as_str().unwrap().contains("PQN"));
+        assert_eq!(r["seeds"], serde_json::json!([0]));
+    }
     // spec 11.1, verbatim
     assert_eq!(rows[0]["paper_avg_steps"], 58.57);
     // The fit to the paper covers its 21 numbers, planners and learned policies apart.
@@ -103,10 +126,14 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
         assert!((1.0..=100.0).contains(&steps), "{steps}");
     }
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 8);
+    assert_eq!(csv.lines().count(), 11);
     assert!(csv.starts_with("policy,label,collision_pct,"));
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
     assert!(md.contains("| Belief RL |") && md.contains("45.648"));
+    assert!(
+        md.contains("| Belief PQN |") && md.contains("3000 for the PQN rows"),
+        "{md}"
+    );
     let table = String::from_utf8(first.stdout).unwrap();
     assert!(table.contains("| MCTS (c=0.5) |"), "{table}");
 
@@ -114,7 +141,7 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     let again = reproduce(&out, &["--seeds", "1"]);
     assert!(again.status.success());
     let err = String::from_utf8_lossy(&again.stderr);
-    assert_eq!(err.matches("finished earlier, kept").count(), 10, "{err}");
+    assert_eq!(err.matches("finished earlier, kept").count(), 16, "{err}");
     assert_eq!(
         std::fs::read_to_string(out.join("results.csv")).unwrap(),
         csv
@@ -134,8 +161,9 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
         String::from_utf8_lossy(&more.stderr)
     );
     let err = String::from_utf8_lossy(&more.stderr);
-    assert_eq!(err.matches("finished earlier, kept").count(), 10, "{err}");
+    assert_eq!(err.matches("finished earlier, kept").count(), 16, "{err}");
     assert!(out.join("train/rl-fo-seed1/policy.safetensors").is_file());
+    assert!(out.join("train/pqn-fo-seed1/policy.safetensors").is_file());
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     let rows = json["rows"].as_array().unwrap();
@@ -152,7 +180,7 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
         String::from_utf8_lossy(&ext.stderr)
     );
     let err = String::from_utf8_lossy(&ext.stderr);
-    assert_eq!(err.matches("finished earlier, kept").count(), 16, "{err}");
+    assert_eq!(err.matches("finished earlier, kept").count(), 28, "{err}");
     for f in [
         "eval/mcts-belief.json",
         "eval/mcts-guided-seed1.json",
@@ -166,7 +194,7 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
     let rows = json["rows"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["policy"].as_str().unwrap()).collect();
     assert_eq!(
-        names[7..],
+        names[10..],
         [
             "mcts-belief",
             "mcts-guided",
@@ -174,9 +202,9 @@ fn reproduce_writes_the_table_and_figures_and_resumes_without_redoing_stages() {
             "belief-rl-shield"
         ]
     );
-    assert!(rows[7]["paper_avg_steps"].is_null());
-    assert_eq!(rows[8]["seeds"], serde_json::json!([0, 1]));
-    assert!(rows[10]["shield_replaced_pct"].as_f64().is_some());
+    assert!(rows[10]["paper_avg_steps"].is_null());
+    assert_eq!(rows[11]["seeds"], serde_json::json!([0, 1]));
+    assert!(rows[13]["shield_replaced_pct"].as_f64().is_some());
     assert!(rows[6]["shield_replaced_pct"].is_null());
     // The fit still covers the paper's 21 numbers only.
     assert_eq!(json["fit"]["total"]["terms"], 21);

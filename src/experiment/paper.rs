@@ -49,6 +49,15 @@ pub enum PolicyId {
     /// the trained belief-RL network behind the safety shield
     #[serde(rename = "belief-rl-shield")]
     BeliefRlShield,
+    /// PQN (issue 29) on the full observation, trained by `reproduce` with the curriculum
+    #[serde(rename = "pqn-fo")]
+    PqnFo,
+    /// PQN on the plain observation
+    #[serde(rename = "pqn")]
+    Pqn,
+    /// PQN on the belief observation (the same filter and encoding as belief RL)
+    #[serde(rename = "belief-pqn")]
+    BeliefPqn,
 }
 
 /// The reference's RL network, embedded so that a binary outside the repository has it.
@@ -76,20 +85,29 @@ impl PolicyId {
         PolicyId::BeliefRlShield,
     ];
 
-    /// Every policy `reproduce` knows, in table order: the paper's rows, the reference
-    /// networks, then the rows beyond the paper.
-    pub const ALL: [PolicyId; 13] = {
-        let mut all = [PolicyId::ReferenceBeliefRl; 13];
+    /// The paper's three learned rows learned by PQN instead of Double DQN, in the order of
+    /// the paper's (FO, plain, belief); in the default `reproduce.policies`.
+    pub const PQN: [PolicyId; 3] = [PolicyId::PqnFo, PolicyId::Pqn, PolicyId::BeliefPqn];
+
+    /// Every policy `reproduce` knows, in table order: the paper's rows, the PQN rows, the
+    /// reference networks, then the rows beyond the paper of `--extended`.
+    pub const ALL: [PolicyId; 16] = {
+        let mut all = [PolicyId::ReferenceBeliefRl; 16];
         let mut i = 0;
         while i < Self::PAPER.len() {
             all[i] = Self::PAPER[i];
             i += 1;
         }
-        all[7] = PolicyId::ReferenceRl;
-        all[8] = PolicyId::ReferenceBeliefRl;
+        let mut q = 0;
+        while q < Self::PQN.len() {
+            all[7 + q] = Self::PQN[q];
+            q += 1;
+        }
+        all[10] = PolicyId::ReferenceRl;
+        all[11] = PolicyId::ReferenceBeliefRl;
         let mut j = 0;
         while j < Self::EXTENDED.len() {
-            all[9 + j] = Self::EXTENDED[j];
+            all[12 + j] = Self::EXTENDED[j];
             j += 1;
         }
         all
@@ -111,6 +129,9 @@ impl PolicyId {
             PolicyId::MctsGuided => "mcts-guided",
             PolicyId::RlShield => "rl-shield",
             PolicyId::BeliefRlShield => "belief-rl-shield",
+            PolicyId::PqnFo => "pqn-fo",
+            PolicyId::Pqn => "pqn",
+            PolicyId::BeliefPqn => "belief-pqn",
         }
     }
 
@@ -142,6 +163,9 @@ impl PolicyId {
             PolicyId::MctsGuided => "RL-guided MCTS",
             PolicyId::RlShield => "RL + shield",
             PolicyId::BeliefRlShield => "Belief RL + shield",
+            PolicyId::PqnFo => "PQN (FO)",
+            PolicyId::Pqn => "PQN",
+            PolicyId::BeliefPqn => "Belief PQN",
         }
     }
 
@@ -178,11 +202,16 @@ impl PolicyId {
     /// network).
     pub fn learned(self) -> Option<ObsMode> {
         match self {
-            PolicyId::RlFo => Some(ObsMode::Fo),
-            PolicyId::Rl => Some(ObsMode::Plain),
-            PolicyId::BeliefRl => Some(ObsMode::Belief),
+            PolicyId::RlFo | PolicyId::PqnFo => Some(ObsMode::Fo),
+            PolicyId::Rl | PolicyId::Pqn => Some(ObsMode::Plain),
+            PolicyId::BeliefRl | PolicyId::BeliefPqn => Some(ObsMode::Belief),
             _ => None,
         }
+    }
+
+    /// A row learned by PQN (`[pqn_rows]`) rather than by the paper's Double DQN (`[train]`).
+    pub fn is_pqn(self) -> bool {
+        Self::PQN.contains(&self)
     }
 
     /// A reference network: its safetensors bytes and the belief encoding its input needs
@@ -239,15 +268,29 @@ mod tests {
         }
         assert_eq!(PolicyId::ReferenceRl.paper(), PolicyId::Rl.paper());
         assert_eq!(PolicyId::ALL[..7], PolicyId::PAPER);
+        assert_eq!(PolicyId::ALL[7..10], PolicyId::PQN);
         assert_eq!(
-            PolicyId::ALL[7..9],
+            PolicyId::ALL[10..12],
             [PolicyId::ReferenceRl, PolicyId::ReferenceBeliefRl]
         );
-        assert_eq!(PolicyId::ALL[9..], PolicyId::EXTENDED);
+        assert_eq!(PolicyId::ALL[12..], PolicyId::EXTENDED);
         for p in PolicyId::EXTENDED {
             assert_eq!(p.group(), Group::Extended);
             assert!(p.paper().is_none() && p.learned().is_none());
         }
+        // The PQN rows learn the paper's three inputs, outside the fit.
+        let inputs = |rows: [PolicyId; 3]| rows.map(|p| p.learned());
+        assert_eq!(
+            inputs(PolicyId::PQN),
+            inputs([PolicyId::RlFo, PolicyId::Rl, PolicyId::BeliefRl])
+        );
+        for p in PolicyId::PQN {
+            assert_eq!(p.group(), Group::Extended);
+            assert!(p.is_pqn() && p.paper().is_none() && p.base().is_none());
+        }
+        assert!(!PolicyId::ALL
+            .iter()
+            .any(|p| p.is_pqn() && PolicyId::PAPER.contains(p)));
         assert_eq!(PolicyId::Rl.group(), Group::Learned);
         assert_eq!(PolicyId::MctsC1.group(), Group::Planners);
     }

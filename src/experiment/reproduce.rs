@@ -1,7 +1,8 @@
 //! The paper's whole experiment (`coopmerge reproduce`) (paper section "Experiments"; spec 8.3
 //! curriculum, 9 DQN, 10 MCTS baselines, 11 protocol) from one TOML config
 //! (`configs/paper.toml`, embedded): train RL, RL (FO) and belief RL with the curriculum,
-//! evaluate them and the four MCTS baselines on the same seeded dense-traffic episodes, and write
+//! evaluate them and the four MCTS baselines on the same seeded dense-traffic episodes (with,
+//! beside the paper's rows, the same three inputs learned by PQN: `[pqn_rows]`), and write
 //! the table beside the paper's numbers, its bar plots (Fig. 4) and a belief-RL episode as a
 //! time-space diagram with the ego's belief (Fig. 3) and as an animation.
 //!
@@ -31,6 +32,7 @@ use crate::plan::Assumption;
 use coopmerge_algos::checkpoint::write_atomic;
 use coopmerge_algos::dqn::DqnConfig;
 use coopmerge_algos::mcts::DpwConfig;
+use coopmerge_algos::pqn::PqnConfig;
 use coopmerge_algos::stats::mean_interval;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -80,6 +82,7 @@ impl Default for Settings {
             parallel: 2,
             policies: PolicyId::PAPER
                 .iter()
+                .chain(PolicyId::PQN.iter())
                 .map(|p| p.name().to_string())
                 .collect(),
             figure_episode: 0,
@@ -94,7 +97,10 @@ impl Default for Settings {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Quick {
+    /// env steps of each training of the paper's learner (Double DQN)
     pub steps: u64,
+    /// env steps of each PQN training (`[pqn_rows]`)
+    pub pqn_steps: u64,
     pub eval_episodes: usize,
 }
 
@@ -102,8 +108,49 @@ impl Default for Quick {
     fn default() -> Self {
         Quick {
             steps: 600_000,
+            pqn_steps: 3_000_000,
             eval_episodes: 200,
         }
+    }
+}
+
+/// The PQN rows' training (rows beyond the paper: PQN, issue 29, learns the paper's three
+/// inputs with the same curriculum, scaled to these steps, and the same scenario and seeds; its
+/// other settings are the `[pqn]` table, `coopmerge train --algo pqn`'s defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PqnRows {
+    /// env steps of each training (PQN's curves have flattened by 3e6: docs/results.md, "PQN")
+    pub steps: u64,
+    /// parallel environments (PQN's own default, docs/benchmarks.md)
+    pub envs: usize,
+    /// threads of each training (results do not depend on it); `reproduce.parallel` trainings
+    /// run at once
+    pub threads: usize,
+}
+
+impl Default for PqnRows {
+    fn default() -> Self {
+        PqnRows {
+            steps: 3_000_000,
+            envs: super::train::PQN_DEFAULT_ENVS,
+            threads: 1,
+        }
+    }
+}
+
+/// `stages` (a curriculum of `old` steps in all) scaled to `new` steps: each stage keeps its
+/// share, rounded down, and the last one takes what is left.
+fn scaled_curriculum(stages: &mut [Stage], old: u64, new: u64) {
+    let n = stages.len();
+    let mut left = new;
+    for (k, s) in stages.iter_mut().enumerate() {
+        s.steps = if k + 1 == n {
+            left
+        } else {
+            (s.steps as u128 * new as u128 / old.max(1) as u128) as u64
+        };
+        left -= s.steps.min(left);
     }
 }
 
@@ -141,6 +188,10 @@ pub struct ReproduceConfig {
     /// the learners' training (obs and seed are set per policy and seed)
     pub train: TrainSettings,
     pub dqn: DqnConfig,
+    /// the PQN rows' budget, envs and threads (the rest of their training is `train`'s)
+    pub pqn_rows: PqnRows,
+    /// the PQN rows' learner settings
+    pub pqn: PqnConfig,
     pub mcts: MctsSettings,
     /// the shield of the `rl-shield` and `belief-rl-shield` rows
     pub shield: crate::shield::ShieldConfig,
@@ -183,6 +234,8 @@ impl Default for ReproduceConfig {
             quick: Quick::default(),
             train,
             dqn: DqnConfig::default(),
+            pqn_rows: PqnRows::default(),
+            pqn: PqnConfig::default(),
             mcts: MctsSettings::default(),
             shield: Default::default(),
             // The start speeds the paper's table fits (docs/results.md, "Which start speeds").
@@ -233,16 +286,8 @@ impl ReproduceConfig {
     pub fn apply_quick(&mut self) {
         let (old, new) = (self.train.steps, self.quick.steps);
         self.train.steps = new;
-        let n = self.train.curriculum.len();
-        let mut left = new;
-        for (k, s) in self.train.curriculum.iter_mut().enumerate() {
-            s.steps = if k + 1 == n {
-                left
-            } else {
-                (s.steps as u128 * new as u128 / old.max(1) as u128) as u64
-            };
-            left -= s.steps.min(left);
-        }
+        scaled_curriculum(&mut self.train.curriculum, old, new);
+        self.pqn_rows.steps = self.quick.pqn_steps;
         self.reproduce.eval_episodes = self.quick.eval_episodes;
     }
 
@@ -266,8 +311,13 @@ impl ReproduceConfig {
             r.parallel
         );
         ensure!(
-            self.quick.steps >= 1 && self.quick.eval_episodes >= 1,
-            "quick.steps and quick.eval_episodes must be at least 1"
+            self.quick.steps >= 1 && self.quick.pqn_steps >= 1 && self.quick.eval_episodes >= 1,
+            "quick.steps, quick.pqn_steps and quick.eval_episodes must be at least 1"
+        );
+        // train.steps and the envs are checked with each run's config below.
+        ensure!(
+            self.pqn_rows.steps >= 1,
+            "pqn_rows.steps must be at least 1"
         );
         self.dpw()
             .validate()
@@ -292,18 +342,37 @@ impl ReproduceConfig {
             .collect())
     }
 
+    /// The env steps of each PQN row's training, when a PQN row is trained.
+    pub fn pqn_steps(&self) -> Result<Option<u64>> {
+        Ok(self
+            .trained()?
+            .iter()
+            .any(|p| p.is_pqn())
+            .then_some(self.pqn_rows.steps))
+    }
+
     /// The training run of learned policy `p` with seed index `k`.
     pub fn run_config(&self, p: PolicyId, k: usize) -> Result<RunConfig> {
         let obs = p.learned().context("not a learned policy")?;
+        let mut train = TrainSettings {
+            obs,
+            seed: self.train.seed + k as u64,
+            ..self.train.clone()
+        };
+        if p.is_pqn() {
+            // The same curriculum, scenario and seeds as the paper's rows; PQN's own budget,
+            // envs and threads.
+            train.algo = Algo::Pqn;
+            scaled_curriculum(&mut train.curriculum, train.steps, self.pqn_rows.steps);
+            train.steps = self.pqn_rows.steps;
+            train.envs = Some(self.pqn_rows.envs);
+            train.threads = self.pqn_rows.threads;
+        }
         let mut cfg = RunConfig {
-            train: TrainSettings {
-                obs,
-                seed: self.train.seed + k as u64,
-                ..self.train.clone()
-            },
+            train,
             dqn: self.dqn.clone(),
             drqn: Default::default(),
-            pqn: Default::default(),
+            pqn: self.pqn.clone(),
             scenario: self.scenario.clone(),
         };
         cfg.finish()
@@ -882,6 +951,9 @@ struct ResultsFile<'a> {
     /// the table's fit to the paper's (`experiment::fit`)
     fit: &'a Fit,
     machine: &'a str,
+    /// env steps of each PQN row's training (absent without PQN rows)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pqn_train_steps: Option<u64>,
     rows: serde_json::Value,
     scenario: &'static str,
     seeds: usize,
@@ -938,6 +1010,7 @@ fn report_stage(
             eval_seed: cfg.reproduce.eval_seed,
             fit: &fit,
             machine: &machine,
+            pqn_train_steps: cfg.pqn_steps()?,
             rows: serde_json::to_value(&rows)?,
             scenario: crate::model::config::SCENARIO_ID,
             seeds: cfg.reproduce.seeds,
@@ -948,11 +1021,14 @@ fn report_stage(
     )?;
     let figures_md = report_figures(cfg, out, &rows)?;
     let mut md = format!(
-        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy), {setting}; {} training seed(s) of {} env steps per learned policy. 95 % intervals: {}.\n\nMachine: {}.\n\n",
+        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy), {setting}; {} training seed(s) of {} env steps per learned policy{}. 95 % intervals: {}.\n\nMachine: {}.\n\n",
         cfg.reproduce.eval_episodes,
         cfg.reproduce.eval_seed,
         cfg.reproduce.seeds,
         cfg.train.steps,
+        cfg.pqn_steps()?.map_or(String::new(), |n| format!(
+            " ({n} for the PQN rows, the same curriculum scaled)"
+        )),
         if cfg.reproduce.seeds > 1 {
             "over seeds (Student t) for the learned policies, over episodes (Wilson for rates, t for steps) for the planners"
         } else {
@@ -963,7 +1039,7 @@ fn report_stage(
     md += &markdown_table(&rows);
     md += "\nPaper values: `scripts/results.csv` of the reference (spec 11.1).\n";
     if rows.iter().any(|r| r.paper_avg_steps.is_none()) {
-        md += "Rows without paper values go beyond the paper (`--extended`; docs/results.md, \"Beyond the paper's planners\"); they are not in the fit.\n";
+        md += "Rows without paper values go beyond the paper; they are not in the fit. The PQN rows are the paper's three inputs learned by PQN (issue 29) instead of the paper's Double DQN (docs/results.md, \"PQN\"); the others are `--extended`'s (docs/results.md, \"Beyond the paper's planners\").\n";
     }
     for r in rows.iter().filter(|r| r.shield_replaced_pct.is_some()) {
         md += &format!(
@@ -1053,10 +1129,12 @@ pub fn reproduce(
     let n_train = trainings.len();
     let at_once = cfg.reproduce.parallel.min(n_train).max(1);
     obs.note(&format!(
-        "== stage 1/3: training {} policies x {} seed(s), {} env steps each, {at_once} at a time",
+        "== stage 1/3: training {} policies x {} seed(s), {} env steps each{}, {at_once} at a time",
         learned.len(),
         cfg.reproduce.seeds,
-        cfg.train.steps
+        cfg.train.steps,
+        cfg.pqn_steps()?
+            .map_or(String::new(), |n| format!(" ({n} for PQN)"))
     ));
     // Each training is a function of its own config and seed: running several at once changes
     // their wall times, never their results. After a failure no new training starts; the
@@ -1176,5 +1254,49 @@ mod tests {
         assert_eq!(stages, vec![300_000, 300_000]);
         assert_eq!(c.reproduce.eval_episodes, 200);
         c.validate().unwrap();
+        // The PQN rows keep their own budget, with the curriculum scaled to it.
+        let pqn = c.run_config(PolicyId::BeliefPqn, 1).unwrap();
+        assert_eq!(
+            (pqn.train.algo, pqn.train.obs),
+            (Algo::Pqn, ObsMode::Belief)
+        );
+        assert_eq!(pqn.train.steps, c.quick.pqn_steps);
+        let stages: Vec<u64> = pqn.train.curriculum.iter().map(|s| s.steps).collect();
+        assert_eq!(stages, vec![1_500_000, 1_500_000]);
+        assert_eq!((pqn.train.seed, pqn.train.envs), (1, Some(256)));
+        let rl = c.run_config(PolicyId::BeliefRl, 1).unwrap();
+        assert_eq!((rl.train.algo, rl.train.steps), (Algo::Ddqn, 600_000));
+    }
+
+    #[test]
+    fn curricula_scale_by_share_and_the_last_stage_takes_the_rest() {
+        let stage = |steps| Stage {
+            steps,
+            min_cars: 5,
+            max_cars: 12,
+            keep_replay: true,
+            restart_exploration: false,
+        };
+        let mut s = vec![stage(1_000_000), stage(2_000_000)];
+        scaled_curriculum(&mut s, 3_000_000, 1_000_001);
+        assert_eq!((s[0].steps, s[1].steps), (333_333, 666_668));
+        let mut one = vec![stage(3_000_000)];
+        scaled_curriculum(&mut one, 3_000_000, 7);
+        assert_eq!(one[0].steps, 7);
+    }
+
+    #[test]
+    fn the_pqn_rows_train_by_default_and_can_be_left_out() {
+        let c = ReproduceConfig::default();
+        assert!(c.trained().unwrap().iter().filter(|p| p.is_pqn()).count() == 3);
+        assert_eq!(c.pqn_steps().unwrap(), Some(3_000_000));
+        let mut paper_only = c.clone();
+        paper_only.reproduce.policies = PolicyId::PAPER.map(|p| p.name().to_string()).to_vec();
+        assert_eq!(paper_only.pqn_steps().unwrap(), None);
+        assert!(paper_only.trained().unwrap().iter().all(|p| !p.is_pqn()));
+        let mut bad = c;
+        bad.pqn_rows.envs = 0;
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("pqn") && err.contains("envs"), "{err}");
     }
 }
