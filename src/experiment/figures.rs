@@ -130,8 +130,41 @@ impl Still for Bars<'_> {
         DB::ErrorType: 'static,
     {
         let panels = self.0;
-        // Long policy names do not fit under narrow bars: one legend strip names the colours.
-        let (plots, legend) = root.split_vertically(root.dim_in_pixel().1 - 70);
+        // Long policy names do not fit under narrow bars: a legend below names the colours,
+        // laid out by the labels' measured widths and wrapped into as many rows as it needs
+        // (an ablation grid has 15 cells), the paper's diamond only where a bar has a value.
+        let bars = &panels.first().map(|p| &p.1[..]).unwrap_or(&[]);
+        let font = (FONT, 15).into_font();
+        let mut keys: Vec<(LegendKey, &str)> = bars
+            .iter()
+            .enumerate()
+            .map(|(i, b)| (LegendKey::Colour(i), b.label.as_str()))
+            .collect();
+        if panels
+            .iter()
+            .any(|(_, bs)| bs.iter().any(|b| b.paper.is_some()))
+        {
+            keys.push((LegendKey::Paper, "paper"));
+        }
+        keys.push((LegendKey::Interval, "95 % interval"));
+        let (w, h) = root.dim_in_pixel();
+        const ROW_PX: i32 = 26;
+        let mut placed: Vec<(i32, i32)> = Vec::with_capacity(keys.len());
+        let (mut x, mut row) = (20i32, 0i32);
+        for (_, label) in &keys {
+            let width = 24
+                + root
+                    .estimate_text_size(label, &TextStyle::from(font.clone()))?
+                    .0 as i32
+                + 28;
+            if x > 20 && x + width > w as i32 - 20 {
+                (x, row) = (20, row + 1);
+            }
+            placed.push((x, row));
+            x += width;
+        }
+        let legend_px = (ROW_PX * (row + 1) + 24) as u32;
+        let (plots, legend) = root.split_vertically(h.saturating_sub(legend_px));
         let areas = plots.split_evenly((1, panels.len()));
         for (area, (title, bars)) in areas.iter().zip(panels) {
             let n = bars.len();
@@ -180,28 +213,28 @@ impl Still for Bars<'_> {
                     .map(|p| EmptyElement::at((i as f64 + 0.3, p)) + diamond(6, BLACK.filled()))
             }))?;
         }
-        let bars = &panels.first().map(|p| &p.1[..]).unwrap_or(&[]);
-        let (w, _) = legend.dim_in_pixel();
-        let slots = bars.len() + 2;
-        let step = (w as i32 - 40) / slots as i32;
-        let font = (FONT, 15).into_font();
-        for (i, b) in bars.iter().enumerate() {
-            let x = 20 + step * i as i32;
-            legend.draw(&Rectangle::new(
-                [(x, 25), (x + 18, 43)],
-                palette(i).filled(),
-            ))?;
-            legend.draw(&Text::new(b.label.clone(), (x + 24, 27), font.clone()))?;
+        for ((key, label), &(x, row)) in keys.iter().zip(&placed) {
+            let y = 16 + ROW_PX * row;
+            match *key {
+                LegendKey::Colour(i) => {
+                    legend.draw(&Rectangle::new(
+                        [(x, y), (x + 18, y + 18)],
+                        palette(i).filled(),
+                    ))?;
+                }
+                LegendKey::Paper => {
+                    legend
+                        .draw(&(EmptyElement::at((x + 9, y + 9)) + diamond(6, BLACK.filled())))?;
+                }
+                LegendKey::Interval => {
+                    legend.draw(&PathElement::new(
+                        [(x + 9, y - 1), (x + 9, y + 19)],
+                        BLACK.stroke_width(2),
+                    ))?;
+                }
+            }
+            legend.draw(&Text::new(label.to_string(), (x + 24, y + 2), font.clone()))?;
         }
-        let x = 20 + step * bars.len() as i32;
-        legend.draw(&(EmptyElement::at((x + 9, 34)) + diamond(6, BLACK.filled())))?;
-        legend.draw(&Text::new("paper", (x + 24, 27), font.clone()))?;
-        let x = x + step;
-        legend.draw(&PathElement::new(
-            [(x + 9, 24), (x + 9, 44)],
-            BLACK.stroke_width(2),
-        ))?;
-        legend.draw(&Text::new("95 % interval", (x + 18, 27), font))?;
         Ok(())
     }
 }
@@ -457,13 +490,23 @@ impl Still for Bands<'_> {
     }
 }
 
+/// What a legend entry of the bar figure shows beside its label.
+#[derive(Clone, Copy)]
+enum LegendKey {
+    Colour(usize),
+    Paper,
+    Interval,
+}
+
 fn diamond(r: i32, style: ShapeStyle) -> Polygon<(i32, i32)> {
     Polygon::new(vec![(0, -r), (r, 0), (0, r), (-r, 0)], style)
 }
 
-/// Seven distinguishable bar colours (planners blue-grey, learners orange-red).
+/// Sixteen distinguishable bar colours: the paper's seven rows first (planners blue-grey,
+/// learners orange-red-green), then nine more so that the rows beside them and the 15 cells of
+/// an ablation grid each get their own.
 fn palette(i: usize) -> RGBColor {
-    const P: [RGBColor; 7] = [
+    const P: [RGBColor; 16] = [
         RGBColor(52, 101, 164),
         RGBColor(114, 159, 207),
         RGBColor(32, 74, 135),
@@ -471,6 +514,15 @@ fn palette(i: usize) -> RGBColor {
         RGBColor(245, 121, 0),
         RGBColor(204, 0, 0),
         RGBColor(78, 154, 6),
+        RGBColor(117, 80, 123),
+        RGBColor(193, 125, 17),
+        RGBColor(0, 150, 150),
+        RGBColor(233, 120, 190),
+        RGBColor(160, 160, 0),
+        RGBColor(143, 89, 2),
+        RGBColor(173, 127, 168),
+        RGBColor(138, 226, 52),
+        RGBColor(46, 52, 54),
     ];
     P[i % P.len()]
 }
