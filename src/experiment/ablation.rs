@@ -33,8 +33,6 @@ use coopmerge_algos::pqn::PqnConfig;
 use coopmerge_algos::stats::mean_interval;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 /// One cell of the grid.
@@ -340,26 +338,21 @@ pub fn ablation(
         g.parallel
     ));
     let start = Instant::now();
-    let next = AtomicUsize::new(0);
-    let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..g.parallel.min(jobs.len()) {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(cell, seed, _)) = jobs.get(i) else {
-                    break;
-                };
-                let label = format!("[{}/{}] {} seed {seed}", i + 1, jobs.len(), cell.name());
-                if let Err(e) = run_one(cfg, out, cell, seed, &label, obs) {
-                    failures
-                        .lock()
-                        .expect("no panics hold it")
-                        .push(format!("{label}: {e}"));
-                }
-            });
-        }
-    });
-    let failures = failures.into_inner().expect("threads joined");
+    let label = |i: usize| {
+        let (cell, seed, _) = jobs[i];
+        format!("[{}/{}] {} seed {seed}", i + 1, jobs.len(), cell.name())
+    };
+    let failures: Vec<String> = super::run_jobs(jobs.len(), g.parallel, false, |i| {
+        let (cell, seed, _) = jobs[i];
+        run_one(cfg, out, cell, seed, &label(i), obs)
+    })
+    .into_iter()
+    .enumerate()
+    .filter_map(|(i, r)| match r {
+        Some(Err(e)) => Some(format!("{}: {e}", label(i))),
+        _ => None,
+    })
+    .collect();
     ensure!(
         failures.is_empty(),
         "{} run(s) failed:\n{}",

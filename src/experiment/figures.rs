@@ -135,6 +135,7 @@ impl Still for Bars<'_> {
         // (an ablation grid has 15 cells), the paper's diamond only where a bar has a value.
         let bars = &panels.first().map(|p| &p.1[..]).unwrap_or(&[]);
         let font = (FONT, 15).into_font();
+        let style = TextStyle::from(font.clone());
         let mut keys: Vec<(LegendKey, &str)> = bars
             .iter()
             .enumerate()
@@ -152,11 +153,7 @@ impl Still for Bars<'_> {
         let mut placed: Vec<(i32, i32)> = Vec::with_capacity(keys.len());
         let (mut x, mut row) = (20i32, 0i32);
         for (_, label) in &keys {
-            let width = 24
-                + root
-                    .estimate_text_size(label, &TextStyle::from(font.clone()))?
-                    .0 as i32
-                + 28;
+            let width = 24 + root.estimate_text_size(label, &style)?.0 as i32 + 28;
             if x > 20 && x + width > w as i32 - 20 {
                 (x, row) = (20, row + 1);
             }

@@ -84,6 +84,46 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     Ok(())
 }
 
+/// Run jobs `0..n` on `at_once` scoped threads, each thread taking the next job in turn: the
+/// one copy of the job queue of `reproduce`'s trainings and `ablation`'s runs. Every job is a
+/// function of its own index, so how many run at once changes their wall times, never their
+/// results. Job i's result is at index i. With `stop_on_failure`, no job starts after one has
+/// failed (the running ones finish) and those never started are `None`.
+pub(crate) fn run_jobs<T: Send>(
+    n: usize,
+    at_once: usize,
+    stop_on_failure: bool,
+    job: impl Fn(usize) -> Result<T> + Sync,
+) -> Vec<Option<Result<T>>> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let results: Vec<Mutex<Option<Result<T>>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..at_once.max(1).min(n) {
+            scope.spawn(|| loop {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= n {
+                    break;
+                }
+                let r = job(i);
+                if stop_on_failure && r.is_err() {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                *results[i].lock().expect("no panics hold it") = Some(r);
+            });
+        }
+    });
+    results
+        .into_iter()
+        .map(|r| r.into_inner().expect("threads joined"))
+        .collect()
+}
+
 /// Whether an output directory was new or held this experiment already.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Claim {

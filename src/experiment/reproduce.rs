@@ -37,8 +37,6 @@ use coopmerge_algos::stats::mean_interval;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 /// The shipped config; its values are the defaults (a test checks they agree).
@@ -1001,6 +999,7 @@ fn report_stage(
     let machine = super::machine_info();
     let fit = table_fit(&records);
     let setting = super::preset::describe(&cfg.scenario);
+    let pqn_train_steps = cfg.pqn_steps()?;
     write_atomic(&out.join("results.csv"), csv(&rows).as_bytes())?;
     write_json(
         &out.join("results.json"),
@@ -1010,7 +1009,7 @@ fn report_stage(
             eval_seed: cfg.reproduce.eval_seed,
             fit: &fit,
             machine: &machine,
-            pqn_train_steps: cfg.pqn_steps()?,
+            pqn_train_steps,
             rows: serde_json::to_value(&rows)?,
             scenario: crate::model::config::SCENARIO_ID,
             seeds: cfg.reproduce.seeds,
@@ -1026,7 +1025,7 @@ fn report_stage(
         cfg.reproduce.eval_seed,
         cfg.reproduce.seeds,
         cfg.train.steps,
-        cfg.pqn_steps()?.map_or(String::new(), |n| format!(
+        pqn_train_steps.map_or(String::new(), |n| format!(
             " ({n} for the PQN rows, the same curriculum scaled)"
         )),
         if cfg.reproduce.seeds > 1 {
@@ -1136,55 +1135,31 @@ pub fn reproduce(
         cfg.pqn_steps()?
             .map_or(String::new(), |n| format!(" ({n} for PQN)"))
     ));
-    // Each training is a function of its own config and seed: running several at once changes
-    // their wall times, never their results. After a failure no new training starts; the
-    // running ones finish (and stay resumable); the first failure in job order is returned as
-    // it was raised, any other is noted.
-    let next = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
-    let done: Mutex<Vec<(usize, String, f64)>> = Mutex::new(Vec::new());
-    let failures: Mutex<Vec<(usize, String, ExperimentError)>> = Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..at_once {
-            scope.spawn(|| loop {
-                if stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(k, p)) = trainings.get(i) else {
-                    break;
-                };
-                let label = format!("[{}/{n_train}] train {} seed {k}", i + 1, p.name());
-                let t = Instant::now();
-                match train_stage(cfg, out, p, k, &label, obs) {
-                    Ok(()) => done.lock().expect("no panics hold it").push((
-                        i,
-                        format!("train {} seed {k}", p.name()),
-                        t.elapsed().as_secs_f64(),
-                    )),
-                    Err(e) => {
-                        stop.store(true, Ordering::Relaxed);
-                        failures
-                            .lock()
-                            .expect("no panics hold it")
-                            .push((i, label, e));
-                    }
-                }
-            });
-        }
+    // After a failure no new training starts; the running ones finish (and stay resumable);
+    // the first failure in job order is returned as it was raised, any other is noted.
+    let label = |i: usize| {
+        let (k, p) = trainings[i];
+        format!("[{}/{n_train}] train {} seed {k}", i + 1, p.name())
+    };
+    let results = super::run_jobs(n_train, at_once, true, |i| {
+        let (k, p) = trainings[i];
+        let t = Instant::now();
+        train_stage(cfg, out, p, k, &label(i), obs)?;
+        Ok(t.elapsed().as_secs_f64())
     });
-    let mut failures = failures.into_inner().expect("threads joined");
-    failures.sort_by_key(|f| f.0);
-    let mut failures = failures.into_iter();
-    if let Some((_, _, first)) = failures.next() {
-        for (_, label, e) in failures {
-            obs.note(&format!("{label} failed too: {e}"));
+    let mut first_failure = None;
+    for (i, r) in results.into_iter().enumerate() {
+        let (k, p) = trainings[i];
+        match r {
+            Some(Ok(secs)) => timings.push((format!("train {} seed {k}", p.name()), secs)),
+            Some(Err(e)) if first_failure.is_none() => first_failure = Some(e),
+            Some(Err(e)) => obs.note(&format!("{} failed too: {e}", label(i))),
+            None => {}
         }
-        return Err(first);
     }
-    let mut done = done.into_inner().expect("threads joined");
-    done.sort_by_key(|d| d.0);
-    timings.extend(done.into_iter().map(|(_, name, secs)| (name, secs)));
+    if let Some(e) = first_failure {
+        return Err(e);
+    }
 
     let jobs: Vec<(PolicyId, Option<usize>)> = policies
         .iter()
