@@ -66,6 +66,21 @@ pub fn bayes(theta: f64, l0: f64, l1: f64) -> f64 {
     }
 }
 
+/// Bayes' rule for each car of `theta[..n]` that is not locked: the binary filter's update,
+/// literally (the scalar twin of `engine::simd::bayes_unlocked`, which the filter runs).
+pub fn bayes_unlocked_scalar(
+    theta: &mut [f64; MAX_CARS],
+    l_no: &[f64; MAX_CARS],
+    l_yield: f64,
+    n: usize,
+) {
+    for i in 0..n.min(MAX_CARS) {
+        if !is_locked(theta[i]) {
+            theta[i] = bayes(theta[i], l_no[i], l_yield);
+        }
+    }
+}
+
 /// The updater's model of the previous scene: every car c = 1, desired speed 5.
 fn updater_model(prev: &Scenario) -> Scenario {
     let mut p = *prev;
@@ -301,11 +316,7 @@ impl Belief {
         let prev_n = n_cars;
         match self.kind {
             FilterKind::Binary => {
-                for i in 0..prev_n {
-                    if !is_locked(self.theta[i]) {
-                        self.theta[i] = bayes(self.theta[i], e.l_no[i], e.l_yield);
-                    }
-                }
+                crate::engine::simd::bayes_unlocked(&mut self.theta, &e.l_no, e.l_yield, prev_n)
             }
             FilterKind::Grid => {
                 let g = self.levels.len();

@@ -152,7 +152,7 @@ fn batch_matches_scalar_under_every_option() {
 
 #[test]
 fn batch_matches_scalar_with_belief_filters() {
-    // 3 x 400 episodes: the SIMD-batched belief update equals the scalar one bit for bit, and
+    // 3 x 2 x 400 episodes: the SIMD-batched belief update equals the scalar one bit for bit, and
     // the scalar one equals the literal re-simulation (tests/belief_filter.rs).
     use coopmerge::model::config::{BeliefConfig, BeliefEncoding, FilterKind};
     let base = ScenarioConfig::with_traffic(Traffic::Dense);
@@ -167,11 +167,15 @@ fn batch_matches_scalar_with_belief_filters() {
             ..BeliefConfig::default()
         },
     ] {
-        let cfg = ScenarioConfig {
-            belief: Some(belief),
-            observe_cooperation: true,
-            ..base.clone()
-        };
-        run_pair(cfg, 11, 2, 15, 120, Autoreset::SameStep);
+        // With the levels hidden the updater reuses the observation's features; with them
+        // shown it computes its own.
+        for observe_cooperation in [false, true] {
+            let cfg = ScenarioConfig {
+                belief: Some(belief.clone()),
+                observe_cooperation,
+                ..base.clone()
+            };
+            run_pair(cfg, 11, 2, 15, 120, Autoreset::SameStep);
+        }
     }
 }

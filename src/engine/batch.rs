@@ -526,12 +526,25 @@ impl Chunk {
         n_max: usize,
         obs: &mut [f32],
     ) -> [[Option<usize>; 4]; LANES] {
+        self.observe_raw_with_roles(observe_cooperation, n_max, obs)
+            .1
+    }
+
+    /// `observe_with_roles`, also returning the raw features it normalised (the belief
+    /// updater's observation when the levels are not observed).
+    pub fn observe_raw_with_roles(
+        &self,
+        observe_cooperation: bool,
+        n_max: usize,
+        obs: &mut [f32],
+    ) -> ([F; OBS_DIM], [[Option<usize>; 4]; LANES]) {
         let (raw, roles) = self.features_and_roles::<true>(observe_cooperation, n_max);
         simd::normalise(&raw, obs);
         let r: [[f64; LANES]; 4] = std::array::from_fn(|j| roles[j].to_array());
-        std::array::from_fn(|l| {
+        let roles = std::array::from_fn(|l| {
             std::array::from_fn(|j| (r[j][l] >= 0.0).then_some(r[j][l] as usize))
-        })
+        });
+        (raw, roles)
     }
 
     /// The C-IDM accelerations every car would take from the current scenes.
@@ -671,81 +684,89 @@ impl Chunk {
         std::array::from_fn(|l| self.read_lane(l))
     }
 
-    /// The belief updater's evidence for the transition of each lane from `self` (the
-    /// pre-step chunk) with `actions` to `next` (the chunk after the true step): the batched
-    /// twin of `belief::Evidence::from_transition`. The common prediction (every car c = 1,
-    /// desired speed 5) and the no-yield accelerations run in SIMD; the rare cars whose
-    /// acceleration depends on their level get their alternative scene scalar.
+    /// The belief updater's evidence for the transition of each lane from `self` (a copy of the
+    /// pre-step chunk, which this turns into the updater's model) with `actions` (`m` lanes) to
+    /// `next` (the chunk after the true step), whose raw features without cooperation levels
+    /// are `y`: the batched twin of `belief::Evidence::from_transition`. The common prediction
+    /// (every car c = 1, desired speed 5) and the no-yield accelerations run in SIMD; the rare
+    /// cars whose acceleration depends on their level get their alternative scene in one pass.
+    ///
+    /// The model's ego is `next`'s: the ego's motion depends on its action alone, so the model
+    /// moves only the cars. It no longer copies the chunk a second time, repeats the true
+    /// step's ego motion and collision tests, or recomputes `next`'s features (3 % of the
+    /// belief-on rate together, docs/benchmarks.md).
     pub(crate) fn belief_evidence(
-        &self,
-        actions: &[u8],
+        &mut self,
+        m: usize,
         next: &Chunk,
+        y: &[F; OBS_DIM],
         cfg: &ScenarioConfig,
         n_max: usize,
     ) -> [Evidence; LANES] {
         let n_max = self.live_slots(n_max);
-        // One copy of the chunk (3 kB) is the model: the assumed parameters, then the common
-        // prediction, then each alternative scene in place. A copy per scene was a fifth of
-        // the belief-on step.
-        let mut common = *self;
         for k in 0..n_max {
-            common.cooperation[k] = F::splat(1.0);
-            common.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
+            self.cooperation[k] = F::splat(1.0);
+            self.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
         }
         // c = 0 never yields (spec 5.3 notes): the plain IDM is every car's no-yield acceleration.
-        let (a_yes, a_no) = common.accelerations_and_idm(cfg, n_max);
-        common.advance(actions, &a_yes, cfg, n_max);
-        let y = next.features_raw(false, n_max);
-        let sq = simd::squared_distance(&y, &common.features_raw(false, n_max)).to_array();
+        let (a_yes, a_no) = self.accelerations_and_idm(cfg, n_max);
         let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - self.ego_s) / self.ego_v).to_array();
-        let mut out: [Evidence; LANES] =
-            std::array::from_fn(|l| Evidence::new(likelihood_of(sq[l]), ttm_b[l]));
-        let m = actions.len();
+        // The likelihoods come once the cars have moved, below.
+        let mut out: [Evidence; LANES] = std::array::from_fn(|l| Evidence::new(0.0, ttm_b[l]));
+        // What the alternative scenes need from the scene before the step: the lanes where
+        // car k's acceleration depends on its level, and car k moved under its no-yield one.
+        let mut differs = [0u8; MAX_CARS];
+        let (mut s_alt, mut v_alt) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
         // Slot k holds a different car in each lane: the evidence is indexed by car id.
-        let mut id = [0; LANES];
+        let mut ids = [[0usize; LANES]; MAX_CARS];
         for k in 0..n_max {
             let s_prev = self.car_s[k].to_array();
             // The four lanes' times to the merge point in one division (an empty slot's
             // quotient is never read).
             let ttm = ((F::splat(MAIN_LANE_LENGTH) - self.car_s[k]) / self.car_v[k]).to_array();
-            let (a_n, a_y) = (a_no[k].to_array(), common.car_a[k].to_array());
-            let ids = self.car_id[k].to_array();
-            let mut differs = [false; LANES];
+            let (a_n, a_y) = (a_no[k].to_array(), a_yes[k].to_array());
+            let id = self.car_id[k].to_array();
             for l in 0..m {
                 if s_prev[l] != f64::INFINITY {
-                    id[l] = ids[l] as usize;
-                    out[l].ttm_a[id[l]] = ttm[l];
-                    differs[l] = a_n[l].to_bits() != a_y[l].to_bits();
+                    ids[k][l] = id[l] as usize;
+                    out[l].ttm_a[ids[k][l]] = ttm[l];
+                    differs[k] |= u8::from(a_n[l].to_bits() != a_y[l].to_bits()) << l;
                 }
             }
-            if !differs.contains(&true) {
-                continue;
+            if differs[k] != 0 {
+                let (mut s_k, mut v_k, mut a_k) = ([self.car_s[k]], [self.car_v[k]], [F::ZERO]);
+                simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[a_no[k]]);
+                (s_alt[k], v_alt[k]) = (s_k[0], v_k[0]);
             }
+        }
+        // The common prediction: every car under its c = 1 acceleration, and the true ego.
+        self.move_cars(&a_yes, n_max);
+        (self.ego_s, self.ego_v, self.ego_a, self.ego_main) =
+            (next.ego_s, next.ego_v, next.ego_a, next.ego_main);
+        let sq = simd::squared_distance(y, &self.features_raw(false, n_max)).to_array();
+        for (l, e) in out.iter_mut().enumerate() {
+            e.l_yield = likelihood_of(sq[l]);
+            e.l_no = [e.l_yield; MAX_CARS];
+        }
+        for k in (0..n_max).filter(|&k| differs[k] != 0) {
             // The alternative scenes of car k in every lane where it matters, in one SIMD pass:
             // the common prediction with car k moved under its no-yield acceleration.
-            let mask = F::new(differs.map(|d| if d { f64::from_bits(u64::MAX) } else { 0.0 }));
-            let (mut s_k, mut v_k, mut a_k) = ([self.car_s[k]], [self.car_v[k]], [F::ZERO]);
-            simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[a_no[k]]);
-            let kept = (
-                common.car_s[k],
-                common.car_v[k],
-                common.car_a[k],
-                common.tie_free,
-            );
-            common.car_s[k] = mask.select(s_k[0], kept.0);
-            common.car_v[k] = mask.select(v_k[0], kept.1);
-            common.car_a[k] = mask.select(a_k[0], kept.2);
-            common.tie_free = 0;
-            let sq_alt = simd::squared_distance(&y, &common.features_raw(false, n_max)).to_array();
-            (
-                common.car_s[k],
-                common.car_v[k],
-                common.car_a[k],
-                common.tie_free,
-            ) = kept;
-            for l in (0..m).filter(|&l| differs[l]) {
-                out[l].l_no[id[l]] = likelihood_of(sq_alt[l]);
-                out[l].differs[id[l]] = true;
+            let mask = F::new(std::array::from_fn(|l| {
+                f64::from_bits(if differs[k] >> l & 1 != 0 {
+                    u64::MAX
+                } else {
+                    0
+                })
+            }));
+            let kept = (self.car_s[k], self.car_v[k], self.tie_free);
+            self.car_s[k] = mask.select(s_alt[k], kept.0);
+            self.car_v[k] = mask.select(v_alt[k], kept.1);
+            self.tie_free = 0;
+            let sq_alt = simd::squared_distance(y, &self.features_raw(false, n_max)).to_array();
+            (self.car_s[k], self.car_v[k], self.tie_free) = kept;
+            for l in (0..m).filter(|&l| differs[k] >> l & 1 != 0) {
+                out[l].l_no[ids[k][l]] = likelihood_of(sq_alt[l]);
+                out[l].differs[ids[k][l]] = true;
             }
         }
         out

@@ -854,10 +854,84 @@ pub fn squared_distance(a: &[F; OBS_DIM], b: &[F; OBS_DIM]) -> F {
     sq
 }
 
+/// Twin of `belief::bayes_unlocked_scalar`, four cars per step: Bayes' rule (`belief::bayes`)
+/// for each car of `theta[..n]` that is not locked (`belief::is_locked`), with the likelihoods
+/// `l_no[i]` (the car does not yield) and `l_yield` (it yields as a c = 1 driver would). The
+/// same operations in the same order as the scalar loop, and each of its branches a select
+/// on the same comparison, so the same bits; a quarter of the divisions. Cars from `n` on keep
+/// their values.
+#[inline]
+pub fn bayes_unlocked(theta: &mut [f64; MAX_CARS], l_no: &[f64; MAX_CARS], l_yield: f64, n: usize) {
+    use crate::belief::{LOCK_RTOL, PRIOR};
+    const _: () = assert!(MAX_CARS % LANES == 0);
+    let (one, zero, l1) = (sp(1.0), sp(0.0), sp(l_yield));
+    for i in (0..n.min(MAX_CARS)).step_by(LANES) {
+        let t = F::new(std::array::from_fn(|j| theta[i + j]));
+        let l0 = F::new(std::array::from_fn(|j| l_no[i + j]));
+        // `|t - 1| <= rtol * max(|t|, 1)`: the select is `f64::max`'s answer for every t,
+        // NaN included (it gives 1).
+        let at = t.abs();
+        let scale = at.simd_gt(one).select(at, one);
+        let locked = (t - one).abs().simd_le(sp(LOCK_RTOL) * scale);
+        let p1 = l1 * t;
+        let p0 = l0 * (one - t);
+        let z = p0 + p1;
+        let post = z.simd_eq(zero).select(sp(PRIOR), p1 / z);
+        let past_n = F::new(std::array::from_fn(|j| {
+            f64::from_bits(if i + j >= n { u64::MAX } else { 0 })
+        }));
+        let out = (locked | past_n).select(t, post).to_array();
+        theta[i..i + LANES].copy_from_slice(&out);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::geometry::Lane;
+
+    #[test]
+    fn bayes_unlocked_is_the_scalar_loop() {
+        use crate::belief::{bayes_unlocked_scalar, likelihood_of, LOCK_RTOL, PRIOR};
+        use rand::{RngExt, SeedableRng};
+        let mut rng = crate::rng::Rng::seed_from_u64(7);
+        // Beliefs at the prior, at and beside the lock, at 0 and 1, and random; likelihoods
+        // that underflow (z = 0 resets to the prior), tiny, equal and random.
+        let thetas = [
+            PRIOR,
+            1.0,
+            1.0 - LOCK_RTOL,
+            1.0 - 2.0 * LOCK_RTOL,
+            1.0 + LOCK_RTOL,
+            // locked only through the max(|θ|, 1) scale
+            1.0 + LOCK_RTOL + f64::EPSILON,
+            0.0,
+            1e-300,
+            f64::NAN,
+        ];
+        let likelihoods = [0.0, 1e-320, likelihood_of(0.0), likelihood_of(1461.0), 1.0];
+        for case in 0..4000 {
+            let pick = |rng: &mut crate::rng::Rng, edge: &[f64]| {
+                if rng.random_bool(0.4) {
+                    edge[rng.random_range(0..edge.len())]
+                } else {
+                    rng.random::<f64>()
+                }
+            };
+            let theta: [f64; MAX_CARS] = std::array::from_fn(|_| pick(&mut rng, &thetas));
+            let l_no: [f64; MAX_CARS] = std::array::from_fn(|_| pick(&mut rng, &likelihoods));
+            let l_yield = pick(&mut rng, &likelihoods);
+            let n = case % (MAX_CARS + 1);
+            let (mut simd, mut scalar) = (theta, theta);
+            bayes_unlocked(&mut simd, &l_no, l_yield, n);
+            bayes_unlocked_scalar(&mut scalar, &l_no, l_yield, n);
+            assert_eq!(
+                simd.map(f64::to_bits),
+                scalar.map(f64::to_bits),
+                "case {case}: n = {n}, theta {theta:?}, l_no {l_no:?}, l_yield {l_yield}"
+            );
+        }
+    }
 
     /// Edge values of the bounds' neighbourhoods: NaN, both zeros, both infinities, the bounds
     /// and their neighbours.

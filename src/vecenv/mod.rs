@@ -1001,21 +1001,33 @@ impl VecEnv {
                 // time in one SIMD chunk, whichever chunks they come from.
                 let mut fresh = FreshEpisodes::new();
                 let mut acc = [F::ZERO; MAX_CARS];
+                let mut model = Chunk::default();
                 for u in 0..units.len() {
                     let base = u * LANES;
                     let m = LANES.min(v.len() - base);
                     let bc = &mut units[u];
                     let actions = &v.actions[base..base + m];
-                    let pre_step = belief.then_some(bc.chunk);
+                    // The pre-step copy becomes the belief updater's model (copied straight
+                    // into the scratch: moved out of an `Option`, it was copied twice).
+                    if belief {
+                        model = bc.chunk;
+                    }
                     let outcomes = bc
                         .chunk
                         .step_lanes_unchecked(actions, &cfg, n_max, &mut acc);
                     let obs = &mut v.obs[base * OBS_DIM..(base + m) * OBS_DIM];
-                    if let (Some(pre), Some(bcfg)) = (&pre_step, &cfg.belief) {
-                        let roles = bc.chunk.observe_with_roles(oc, n_max, obs);
+                    if let Some(bcfg) = &cfg.belief {
+                        let (raw, roles) = bc.chunk.observe_raw_with_roles(oc, n_max, obs);
+                        // The updater compares the scenes without cooperation levels: the
+                        // observation's own features unless it shows the levels.
+                        let y = if oc {
+                            bc.chunk.features_raw(false, n_max)
+                        } else {
+                            raw
+                        };
+                        let n_cars = model.lane_cars();
                         // Batched belief update: the common prediction runs in SIMD for 4 envs.
-                        let evidence = pre.belief_evidence(actions, &bc.chunk, &cfg, n_max);
-                        let n_cars = pre.lane_cars();
+                        let evidence = model.belief_evidence(m, &bc.chunk, &y, &cfg, n_max);
                         for (l, row) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
                             let book = &mut bc.books[l];
                             if let (false, Some(b)) = (book.done, &mut book.belief) {
