@@ -99,6 +99,7 @@ pub struct Quick {
     pub steps: u64,
     /// env steps of each PQN training (`[pqn_rows]`)
     pub pqn_steps: u64,
+    /// episodes of each policy's evaluation and of each training's periodic evaluations
     pub eval_episodes: usize,
 }
 
@@ -125,6 +126,9 @@ pub struct PqnRows {
     /// threads of each training (results do not depend on it); `reproduce.parallel` trainings
     /// run at once
     pub threads: usize,
+    /// env steps between the greedy evaluations that keep the best weights (0: off, PQN's own
+    /// procedure, which keeps its last weights); in place of `train.eval_every`
+    pub eval_every: u64,
 }
 
 impl Default for PqnRows {
@@ -133,6 +137,7 @@ impl Default for PqnRows {
             steps: 3_000_000,
             envs: super::train::PQN_DEFAULT_ENVS,
             threads: 1,
+            eval_every: 0,
         }
     }
 }
@@ -208,6 +213,11 @@ impl Default for ReproduceConfig {
             steps: 3_000_000,
             // The reference's 8 envs, written out as configs/paper.toml has them.
             envs: Some(Algo::Ddqn.default_envs()),
+            // The reference's greedy evaluation every 1e4 env steps over 1000 episodes, whose
+            // best weights it restores at the end (spec 9.1-9.2): 300 evaluations of about
+            // 0.1 s each, where a training takes 25-55 s.
+            eval_every: 10_000,
+            eval_episodes: 1000,
             final_eval_episodes: 0,
             curriculum: vec![
                 Stage {
@@ -287,6 +297,7 @@ impl ReproduceConfig {
         scaled_curriculum(&mut self.train.curriculum, old, new);
         self.pqn_rows.steps = self.quick.pqn_steps;
         self.reproduce.eval_episodes = self.quick.eval_episodes;
+        self.train.eval_episodes = self.quick.eval_episodes;
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -365,6 +376,7 @@ impl ReproduceConfig {
             train.steps = self.pqn_rows.steps;
             train.envs = Some(self.pqn_rows.envs);
             train.threads = self.pqn_rows.threads;
+            train.eval_every = self.pqn_rows.eval_every;
         }
         let mut cfg = RunConfig {
             train,
@@ -1020,7 +1032,7 @@ fn report_stage(
     )?;
     let figures_md = report_figures(cfg, out, &rows)?;
     let mut md = format!(
-        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy), {setting}; {} training seed(s) of {} env steps per learned policy{}. 95 % intervals: {}.\n\nMachine: {}.\n\n",
+        "# coopmerge reproduce\n\n`{command}`\n\n{} evaluation episodes of dense traffic per policy (seed {}, the same initial states for every policy), {setting}; {} training seed(s) of {} env steps per learned policy{}{}. 95 % intervals: {}.\n\nMachine: {}.\n\n",
         cfg.reproduce.eval_episodes,
         cfg.reproduce.eval_seed,
         cfg.reproduce.seeds,
@@ -1028,6 +1040,14 @@ fn report_stage(
         pqn_train_steps.map_or(String::new(), |n| format!(
             " ({n} for the PQN rows, the same curriculum scaled)"
         )),
+        if cfg.train.eval_every > 0 {
+            format!(
+                "; the Double DQN rows keep the weights of their best greedy evaluation, one every {} env steps over {} episodes (the reference's procedure, spec 9.2)",
+                cfg.train.eval_every, cfg.train.eval_episodes
+            )
+        } else {
+            String::new()
+        },
         if cfg.reproduce.seeds > 1 {
             "over seeds (Student t) for the learned policies, over episodes (Wilson for rates, t for steps) for the planners"
         } else {
@@ -1241,6 +1261,34 @@ mod tests {
         assert_eq!((pqn.train.seed, pqn.train.envs), (1, Some(256)));
         let rl = c.run_config(PolicyId::BeliefRl, 1).unwrap();
         assert_eq!((rl.train.algo, rl.train.steps), (Algo::Ddqn, 600_000));
+        // The paper's rows keep the reference's evaluation cadence, on --quick's episodes; the
+        // PQN rows keep their last weights.
+        assert_eq!((rl.train.eval_every, rl.train.eval_episodes), (10_000, 200));
+        assert_eq!(pqn.train.eval_every, 0);
+    }
+
+    #[test]
+    fn the_paper_rows_keep_their_best_evaluated_weights_as_the_reference_did() {
+        // spec 9.1-9.2: a greedy evaluation every 1e4 env steps over 1000 episodes, the best
+        // weights restored at the end.
+        let c = ReproduceConfig::default();
+        for p in [PolicyId::RlFo, PolicyId::Rl, PolicyId::BeliefRl] {
+            let t = c.run_config(p, 0).unwrap().train;
+            assert_eq!(
+                (t.eval_every, t.eval_episodes),
+                (10_000, 1000),
+                "{}",
+                p.name()
+            );
+        }
+        for p in PolicyId::PQN {
+            assert_eq!(
+                c.run_config(p, 0).unwrap().train.eval_every,
+                0,
+                "{}",
+                p.name()
+            );
+        }
     }
 
     #[test]
