@@ -26,4 +26,5 @@ pub mod replay;
 pub mod rpqn;
 pub mod seqreplay;
 pub mod stats;
+pub mod team;
 pub mod testenv;

@@ -229,15 +229,12 @@ impl LnMlp {
                 faer::Par::Seq,
             );
             let below = self.at(l - 1);
-            // A select, not a conditional store: masked stores are slow on AMD.
-            for (d, &a) in da.iter_mut().zip(xin) {
-                *d = if a <= 0.0 { 0.0 } else { *d };
-            }
             if let Some(g) = below.norm {
                 let n = below.out;
                 let (ggam, gbet) = grad[g..g + 2 * n].split_at_mut(n);
                 norm_rows_backward(
                     da,
+                    xin,
                     n,
                     &xhat[l - 1][..b * n],
                     &inv_std[l - 1][..b],
@@ -247,6 +244,8 @@ impl LnMlp {
                     &mut row_a[..b],
                     &mut row_b[..b],
                 );
+            } else {
+                relu_backward(da, xin);
             }
         }
     }
@@ -355,6 +354,27 @@ pub fn bias_norm_relu_rows(
     }
 }
 
+/// Back through a ReLU: `d[k]` ← 0 where the activation `a[k]` ≤ 0 (`QNet`'s layers, and this
+/// network without its LayerNorm; with it, `norm_rows_backward` does the same in registers).
+/// Each 8 values are read with a volatile load: from a plain load LLVM folds this select and
+/// its store back into a conditional store of zero (`vmaskmovps`), slow on AMD.
+pub fn relu_backward(d: &mut [f32], a: &[f32]) {
+    let n = d.len().min(a.len());
+    let lanes = n - n % 8;
+    let zero = f32x8::ZERO;
+    for o in (0..lanes).step_by(8) {
+        // SAFETY: o + 8 <= lanes <= d.len(), and [f32; 8] has f32's alignment.
+        let dv = unsafe { std::ptr::read_volatile(d.as_ptr().add(o) as *const [f32; 8]) };
+        let off = load8(a, o).simd_le(zero);
+        store8(d, o, off.select(zero, f32x8::from(dv)));
+    }
+    for k in lanes..n {
+        if a[k] <= 0.0 {
+            d[k] = 0.0;
+        }
+    }
+}
+
 /// The sum of 8 lanes in one fixed order (wide's `reduce_add` orders them by instruction set).
 #[inline(always)]
 fn sum8(x: f32x8) -> f32 {
@@ -362,13 +382,18 @@ fn sum8(x: f32x8) -> f32 {
     ((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]))
 }
 
-/// Back through the LayerNorm of each row of `width`: `d` holds ∂L/∂y on entry and ∂L/∂z on
-/// return, with ∂L/∂z = (1/σ)·(g − mean(g) − x̂·mean(g·x̂)) where g = γ·∂L/∂y; γ's and β's
-/// gradients are summed over the rows into `ggam` and `gbet` (overwritten). `mean_g` and
-/// `mean_gx` are scratch, one per row. In 8 f32 lanes, unfused, as the forward.
+/// Back through the ReLU and the LayerNorm of each row of `width`: `d` holds ∂L/∂a on entry,
+/// the gradient with respect to the ReLU's output `act`, and ∂L/∂z on return. The ReLU passes
+/// ∂L/∂y = ∂L/∂a where `act` > 0 and 0 elsewhere, and ∂L/∂z = (1/σ)·(g − mean(g) − x̂·mean(g·x̂))
+/// with g = γ·∂L/∂y; γ's and β's gradients are summed over the rows into `ggam` and `gbet`
+/// (overwritten). `mean_g` and `mean_gx` are scratch, one per row. In 8 f32 lanes, unfused, as
+/// the forward. The ReLU's select is done here, in registers: as a pass of its own over `d`,
+/// LLVM turns it into a conditional store (`vmaskmovps`), slow on AMD, which was 72 % of
+/// `LnMlp::backward`'s own time.
 #[allow(clippy::too_many_arguments)]
 pub fn norm_rows_backward(
     d: &mut [f32],
+    act: &[f32],
     width: usize,
     xhat: &[f32],
     inv_std: &[f32],
@@ -383,15 +408,18 @@ pub fn norm_rows_backward(
     let inv_n = 1.0 / n as f32;
     ggam.fill(0.0);
     gbet.fill(0.0);
-    for (((dr, xr), mg), mgx) in d
+    let zero = f32x8::ZERO;
+    for ((((dr, ar), xr), mg), mgx) in d
         .chunks_exact_mut(n)
+        .zip(act.chunks_exact(n))
         .zip(xhat.chunks_exact(n))
         .zip(mean_g.iter_mut())
         .zip(mean_gx.iter_mut())
     {
         let (mut sg, mut sgx) = (f32x8::ZERO, f32x8::ZERO);
         for o in (0..lanes).step_by(8) {
-            let (dk, xk) = (load8(dr, o), load8(xr, o));
+            let off = load8(ar, o).simd_le(zero);
+            let (dk, xk) = (off.select(zero, load8(dr, o)), load8(xr, o));
             store8(ggam, o, load8(ggam, o) + dk * xk);
             store8(gbet, o, load8(gbet, o) + dk);
             let g = load8(gamma, o) * dk;
@@ -401,9 +429,10 @@ pub fn norm_rows_backward(
         }
         let (mut tg, mut tgx) = (0.0f32, 0.0f32);
         for k in lanes..n {
-            ggam[k] += dr[k] * xr[k];
-            gbet[k] += dr[k];
-            let g = gamma[k] * dr[k];
+            let dk = if ar[k] <= 0.0 { 0.0 } else { dr[k] };
+            ggam[k] += dk * xr[k];
+            gbet[k] += dk;
+            let g = gamma[k] * dk;
             tg += g;
             tgx += g * xr[k];
             dr[k] = g;
@@ -469,6 +498,49 @@ mod tests {
     use super::*;
     use crate::mlp::Mlp;
     use rand::SeedableRng;
+
+    /// The 8-lane ReLU backward is the scalar rule `if a <= 0 { d = 0 }` on every element, in
+    /// the lanes and in the tail, for zeros of both signs, NaN activations and gradients.
+    #[test]
+    fn relu_backward_is_the_scalar_select() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let specials = [
+            0.0f32,
+            -0.0,
+            f32::NAN,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1.0,
+        ];
+        for n in [0usize, 1, 7, 8, 9, 64, 70] {
+            let a: Vec<f32> = (0..n)
+                .map(|k| match k % 4 {
+                    0 => specials[rng.random_range(0..specials.len())],
+                    _ => rng.random_range(-1.0..1.0),
+                })
+                .collect();
+            let d: Vec<f32> = (0..n)
+                .map(|k| {
+                    if k % 5 == 0 {
+                        f32::NAN
+                    } else {
+                        rng.random_range(-3.0..3.0)
+                    }
+                })
+                .collect();
+            let mut got = d.clone();
+            relu_backward(&mut got, &a);
+            for k in 0..n {
+                let want = if a[k] <= 0.0 { 0.0 } else { d[k] };
+                assert_eq!(
+                    got[k].to_bits(),
+                    want.to_bits(),
+                    "n {n}, element {k}, a {}",
+                    a[k]
+                );
+            }
+        }
+    }
 
     /// Squared-error loss of the f64 evaluation network (the exported file) against `target`.
     fn loss_f64(net: &LnMlp, x: &[f32], b: usize, target: &[f64]) -> f64 {

@@ -8,7 +8,10 @@
 //!
 //! Parallelism: the batched forward (acting) and each minibatch's gradient run on shards of
 //! `SHARD_ROWS` rows whose results are combined in shard order, so the bits do not depend on the
-//! thread count; the threads only decide who computes which shard.
+//! thread count; the threads only decide who computes which shard. Acting's shards go to the
+//! learner's rayon pool; the update's go to a `team::Team` kept for it, whose helpers wait
+//! for the next minibatch spinning, since a minibatch's shard is less work than rayon's
+//! hand-over of it costs.
 
 use crate::argmax::epsilon_greedy;
 use crate::checkpoint::{
@@ -19,9 +22,10 @@ use crate::dqn::Exploration;
 use crate::env::EnvBatch;
 use crate::learner::{Learner, LearnerError, LearnerMetrics};
 use crate::lnmlp::{LnMlp, Workspace};
+use crate::lstm::{load8, store8};
+use crate::team::{self, Team};
 use rand::{RngExt, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
-use rayon::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -543,6 +547,26 @@ pub(crate) fn on_pool<R: Send>(
     }
 }
 
+/// `dst` ← `src` for a row as short as an observation: in 8-lane pieces, the last one
+/// overlapping the one before, where `copy_from_slice` calls memcpy, which cost more than
+/// the copy (1 % of PQN's loop, one call per gathered row).
+#[inline(always)]
+pub(crate) fn copy_row(dst: &mut [f32], src: &[f32]) {
+    let n = src.len();
+    if n < 8 {
+        dst[..n].copy_from_slice(src);
+        return;
+    }
+    let mut o = 0;
+    while o + 8 <= n {
+        store8(dst, o, load8(src, o));
+        o += 8;
+    }
+    if o < n {
+        store8(dst, n - 8, load8(src, n - 8));
+    }
+}
+
 /// Shuffle `order` in place (Fisher-Yates) with the learner's own stream.
 pub(crate) fn shuffle(order: &mut [u32], rng: &mut Xoshiro256PlusPlus) {
     for i in (1..order.len()).rev() {
@@ -598,7 +622,10 @@ pub struct Pqn {
     gather: Vec<f32>,
     gather_env: Vec<usize>,
     order: Vec<u32>,
+    /// acting's batched forward
     pool: Option<Arc<rayon::ThreadPool>>,
+    /// the update's threads, no more than a minibatch has shards
+    team: Team,
 }
 
 impl Pqn {
@@ -634,7 +661,16 @@ impl Pqn {
                 ..Shard::default()
             })
             .collect();
-        let pool = learner_pool(threads, "pqn");
+        // Acting's helpers, one fewer than the threads: the calling thread takes shards too.
+        let pool = (threads > 1).then(|| {
+            Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads - 1)
+                    .thread_name(|i| format!("coopmerge-pqn-act-{i}"))
+                    .build()
+                    .expect("cannot start the rayon thread pool"),
+            )
+        });
         Ok(Pqn {
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
             opt: OptimizerState::new(np),
@@ -657,8 +693,17 @@ impl Pqn {
             gather_env: Vec::with_capacity(n_envs),
             order: (0..cells as u32).collect(),
             pool,
+            // No more members than a minibatch has shards: one without a shard would only spin.
+            team: Team::new(threads.min(minibatch.div_ceil(SHARD_ROWS)), "pqn-update"),
             cfg,
         })
+    }
+
+    /// Act on `pool`'s threads (and the caller's) from now on, in place of the learner's own:
+    /// an env's step helpers, which are awake when the next action is asked for. `None`:
+    /// the calling thread alone. Results do not change.
+    pub fn share_acting_pool(&mut self, pool: Option<Arc<rayon::ThreadPool>>) {
+        self.pool = pool;
     }
 
     /// The Q-network (the greedy policy).
@@ -704,29 +749,17 @@ impl Pqn {
             self.q.resize(n * na, 0.0);
         }
         let net = &self.net;
-        let work = |(k, (q, s)): (usize, (&mut [f32], &mut Shard))| {
-            let rows = q.len() / na;
-            let x0 = k * SHARD_ROWS * d;
-            net.forward(&x[x0..x0 + rows * d], rows, &mut s.ws);
-            q.copy_from_slice(s.ws.output(rows));
-        };
         let need = n.div_ceil(SHARD_ROWS);
         if self.shards.len() < need {
             self.shards.resize(need, Shard::default());
         }
-        let q = &mut self.q[..n * na];
-        match &self.pool {
-            Some(pool) => pool.install(|| {
-                q.par_chunks_mut(SHARD_ROWS * na)
-                    .zip(self.shards.par_iter_mut())
-                    .enumerate()
-                    .for_each(work)
-            }),
-            None => q
-                .chunks_mut(SHARD_ROWS * na)
-                .zip(self.shards.iter_mut())
-                .enumerate()
-                .for_each(work),
+        let rows = |k: usize| SHARD_ROWS.min(n - k * SHARD_ROWS);
+        team::claim_each_mut(self.pool.as_deref(), &mut self.shards[..need], |k, s| {
+            let x0 = k * SHARD_ROWS * d;
+            net.forward(&x[x0..x0 + rows(k) * d], rows(k), &mut s.ws);
+        });
+        for (k, q) in self.q[..n * na].chunks_mut(SHARD_ROWS * na).enumerate() {
+            q.copy_from_slice(self.shards[k].ws.output(rows(k)));
         }
     }
 
@@ -754,7 +787,7 @@ impl Pqn {
             let b = idx.len();
             for (j, &i) in idx.iter().enumerate() {
                 let i = i as usize;
-                s.x[j * d..(j + 1) * d].copy_from_slice(&r.obs[i * d..(i + 1) * d]);
+                copy_row(&mut s.x[j * d..(j + 1) * d], &r.obs[i * d..(i + 1) * d]);
             }
             net.forward(&s.x, b, &mut s.ws);
             let q = s.ws.output(b);
@@ -771,18 +804,11 @@ impl Pqn {
             net.backward(&s.d_out, b, &mut s.ws, &mut s.grad);
         };
         let n_shards = rows.div_ceil(SHARD_ROWS);
-        match &self.pool {
-            Some(pool) => pool.install(|| {
-                order
-                    .par_chunks(SHARD_ROWS)
-                    .zip(self.shards[..n_shards].par_iter_mut())
-                    .for_each(work)
-            }),
-            None => order
-                .chunks(SHARD_ROWS)
-                .zip(self.shards[..n_shards].iter_mut())
-                .for_each(work),
-        }
+        self.team
+            .for_each_mut(&mut self.shards[..n_shards], |k, s| {
+                let hi = ((k + 1) * SHARD_ROWS).min(rows);
+                work((&order[k * SHARD_ROWS..hi], s))
+            });
         let (mut sq, mut qs) = (0.0f64, 0.0f64);
         self.grad.fill(0.0);
         for s in &self.shards[..n_shards] {
@@ -803,7 +829,8 @@ impl Pqn {
         Some((loss, (qs / rows as f64) as f32))
     }
 
-    /// Shuffle the rollout, then `epochs` passes of `minibatches` gradient steps.
+    /// Shuffle the rollout, then `epochs` passes of `minibatches` gradient steps, each
+    /// minibatch's shards shared by `team`.
     fn learn(&mut self) -> Result<f32, LearnerError> {
         self.rollout
             .compute_targets(self.n_envs, self.cfg.gamma, self.cfg.lambda);
@@ -897,8 +924,7 @@ impl Learner for Pqn {
         if self.rollout.len < self.cfg.num_steps {
             return Ok(None);
         }
-        let pool = self.pool.clone();
-        let loss = on_pool(pool.as_deref(), || self.learn());
+        let loss = self.learn();
         self.rollout.len = 0;
         loss.map(Some)
     }
@@ -1107,6 +1133,20 @@ mod tests {
         );
         // A termination at the rollout's last step does not bootstrap from last_value.
         assert_eq!(targets(0.0, [false, false, false, true], none)[3], 4.0);
+    }
+
+    #[test]
+    fn copy_row_copies_every_width_and_nothing_past_it() {
+        for n in 0..40usize {
+            let src: Vec<f32> = (0..n).map(|k| k as f32 + 0.5).collect();
+            let mut dst = vec![-1.0f32; n + 3];
+            copy_row(&mut dst[..n], &src);
+            assert_eq!(&dst[..n], &src[..], "width {n}");
+            assert!(
+                dst[n..].iter().all(|&v| v == -1.0),
+                "width {n} wrote past the row"
+            );
+        }
     }
 
     #[test]

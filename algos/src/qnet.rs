@@ -211,11 +211,7 @@ impl QNet {
                         faer::Par::Seq,
                     );
                     if relu {
-                        for (d, &a) in dx.iter_mut().zip(xin) {
-                            if a <= 0.0 {
-                                *d = 0.0;
-                            }
-                        }
+                        crate::lnmlp::relu_backward(dx, xin);
                     }
                 }
             };

@@ -41,6 +41,11 @@ impl MergeVecEnv {
         })
     }
 
+    /// The step's helper threads (`VecEnv::helpers`).
+    pub fn helpers(&self) -> Option<Arc<rayon::ThreadPool>> {
+        self.env.helpers()
+    }
+
     /// Write the envs' full state to `dir/env.json` (atomically).
     pub fn save(
         &self,

@@ -442,6 +442,14 @@ impl Agent {
         }
     }
 
+    /// PQN acts on the env's step helpers (`MergeVecEnv::helpers`), which its actions come
+    /// between: a pool of its own slept through each step and was woken for each action.
+    fn share_env_threads(&mut self, env: &MergeVecEnv) {
+        if let (Agent::Pqn(p), Some(pool)) = (self, env.helpers()) {
+            p.share_acting_pool(Some(pool));
+        }
+    }
+
     fn placement(&self) -> String {
         match self {
             Agent::Dqn(d) => d.placement(),
@@ -745,6 +753,7 @@ pub fn train_run(
     cfg.check_memory(crate::mem::available_bytes())?;
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), envs, Par::threads(t.threads))?;
     let mut agent = Agent::new(cfg, env.obs_dim(), env.n_actions())?;
+    agent.share_env_threads(&env);
     let placement = agent.placement();
     if placement != "native" {
         obs.note(&format!("networks on {placement}"));
@@ -1068,6 +1077,7 @@ pub fn bench_train(cfg: &RunConfig) -> Result<TrainBench> {
     let envs = t.envs.unwrap_or(t.algo.default_envs());
     let mut env = MergeVecEnv::new(cfg.scenario.clone(), envs, Par::threads(t.threads))?;
     let mut agent = Agent::new(&cfg, env.obs_dim(), env.n_actions())?;
+    agent.share_env_threads(&env);
     let learner_error = |e: coopmerge_algos::env::EnvError| ExperimentError::Other(e.to_string());
     let mut out = EnvBatch::new(envs, env.obs_dim());
     env.reset(t.seed, &mut out).map_err(learner_error)?;

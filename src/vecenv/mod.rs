@@ -612,7 +612,8 @@ pub struct VecEnv {
     autoreset: Autoreset,
     state: State,
     /// the threads beside the caller's (`Par::helpers`)
-    pool: Option<rayon::ThreadPool>,
+    /// the step's helper threads (shared with a learner's acting: `helpers`)
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     par: Par,
     /// env steps taken since construction (a vector step of N envs counts N)
     env_steps: u64,
@@ -659,7 +660,7 @@ impl VecEnv {
                     .collect(),
             ),
         };
-        let pool = par.helpers();
+        let pool = par.helpers().map(std::sync::Arc::new);
         Ok(VecEnv {
             n_max: cfg.max_cars,
             cfg,
@@ -715,6 +716,13 @@ impl VecEnv {
     pub fn par(&self) -> Par {
         self.par
     }
+
+    /// The step's helper threads (`Par::helpers`, none for one thread), for a learner whose
+    /// acting runs between two steps: on these threads it finds them awake, where a pool of
+    /// its own would sleep through every step and be woken for every action.
+    pub fn helpers(&self) -> Option<std::sync::Arc<rayon::ThreadPool>> {
+        self.pool.clone()
+    }
     /// Change the car-count range of the episodes that start from now on (a curriculum
     /// stage); running episodes keep their cars.
     pub fn set_car_range(&mut self, min_cars: usize, max_cars: usize) -> Result<(), EnvError> {
@@ -753,7 +761,7 @@ impl VecEnv {
         const MIN_SLOTS_PER_TASK: usize = 256;
         const MIN_CHUNKS_PER_TASK: usize = 32;
         let mut sizes = [0; MAX_RUNS];
-        let pool = self.pool.as_ref();
+        let pool = self.pool.as_deref();
         let (runs, times) = match &mut self.state {
             State::Scalar(slots) => {
                 // One env per unit: index into the run's view rather than splitting twelve
