@@ -425,18 +425,20 @@ impl OptimizerState {
     /// ρ∞ = 2/(1 − β₂) − 1 and ρ_t = ρ∞ − 2tβ₂ᵗ/(1 − β₂ᵗ), the rectified adaptive step
     /// lr·r_t·m̂·√(1 − β₂ᵗ)/(√v + ε) when ρ_t > 5, else the bias-corrected momentum lr·m̂.
     pub(crate) fn step(&mut self, cfg: &PqnConfig, lr: f32, params: &mut [f32], grad: &[f32]) {
+        let rule = self.next_rule(cfg, lr);
+        rule.apply(params, grad, 1.0, &mut self.m, &mut self.v);
+    }
+
+    /// Count the step and return its coefficients (`step` is this, then `StepRule::apply` on
+    /// every parameter; the update of a team applies it in ranges, one per member).
+    pub(crate) fn next_rule(&mut self, cfg: &PqnConfig, lr: f32) -> StepRule {
         self.t += 1;
         let t = self.t.min(i32::MAX as u64) as i32;
-        let (b1, b2, eps) = (cfg.beta1, cfg.beta2, cfg.epsilon);
+        let (b1, b2) = (cfg.beta1, cfg.beta2);
         let c1 = 1.0 - (b1 as f64).powi(t);
         let c2 = 1.0 - (b2 as f64).powi(t);
         let lr = lr as f64;
         // The coefficients in f64 once; per parameter, one update of each moment and one step.
-        enum Rule {
-            Adam { step: f32, sqrt_c2: f32 },
-            Rectified { step: f32 },
-            Momentum { step: f32 },
-        }
         let rule = match cfg.optimizer {
             Optimizer::Adam => Rule::Adam {
                 step: (lr / c1) as f32,
@@ -459,17 +461,57 @@ impl OptimizerState {
                 }
             }
         };
+        StepRule {
+            rule,
+            b1,
+            b2,
+            eps: cfg.epsilon,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Rule {
+    Adam { step: f32, sqrt_c2: f32 },
+    Rectified { step: f32 },
+    Momentum { step: f32 },
+}
+
+/// One optimiser step's coefficients (`OptimizerState::next_rule`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StepRule {
+    rule: Rule,
+    b1: f32,
+    b2: f32,
+    eps: f32,
+}
+
+impl StepRule {
+    /// The step on `params` with gradient `grad` · `scale` (the clip's factor; 1: none) and
+    /// moments `m`, `v`, all of one length: elementwise, so a range of the parameters gets
+    /// the bits it gets in a step on all of them.
+    pub(crate) fn apply(
+        &self,
+        params: &mut [f32],
+        grad: &[f32],
+        scale: f32,
+        m: &mut [f32],
+        v: &mut [f32],
+    ) {
+        let (b1, b2, eps) = (self.b1, self.b2, self.eps);
         // One loop per rule, so that each is a straight vector loop (sqrt and division in 8
-        // lanes); every parameter sees the same operations as in a scalar loop.
+        // lanes); every parameter sees the same operations as in a scalar loop. The clip's
+        // scale is the same multiplication `clip_global_norm` makes.
         let moments = params
             .iter_mut()
             .zip(grad)
-            .zip(self.m.iter_mut().zip(self.v.iter_mut()));
+            .zip(m.iter_mut().zip(v.iter_mut()));
         let moment = |g: f32, m: &mut f32, v: &mut f32| {
+            let g = if scale != 1.0 { g * scale } else { g };
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
         };
-        match rule {
+        match self.rule {
             Rule::Adam { step, sqrt_c2 } => {
                 for ((p, &g), (m, v)) in moments {
                     moment(g, m, v);
@@ -492,10 +534,8 @@ impl OptimizerState {
     }
 }
 
-/// Clip `grad` to global L2 norm `max` as PyTorch's `clip_grad_norm_` does (scale by
-/// max / (norm + 1e-6) when that is below 1; `max` = 0: no clipping). `None` for a
-/// non-finite norm (nothing is scaled).
-pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
+/// The global L2 norm of `grad` (`clip_global_norm`'s, in its order).
+pub(crate) fn global_norm(grad: &[f32]) -> f64 {
     // Eight running sums in f64 (a vector loop), added in a fixed order.
     let mut acc = [0.0f64; 8];
     let chunks = grad.chunks_exact(8);
@@ -505,15 +545,30 @@ pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
             *a += (g as f64) * (g as f64);
         }
     }
-    let norm =
-        (((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7])) + tail)
-            .sqrt();
+    (((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7])) + tail)
+        .sqrt()
+}
+
+/// The factor `clip_global_norm` scales a gradient of global norm `norm` by (1: none).
+pub(crate) fn clip_factor(norm: f64, max: f32) -> f32 {
+    let max = max as f64;
+    if max > 0.0 && norm > max {
+        (max / (norm + 1e-6)) as f32
+    } else {
+        1.0
+    }
+}
+
+/// Clip `grad` to global L2 norm `max` as PyTorch's `clip_grad_norm_` does (scale by
+/// max / (norm + 1e-6) when that is below 1; `max` = 0: no clipping). `None` for a
+/// non-finite norm (nothing is scaled).
+pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
+    let norm = global_norm(grad);
     if !norm.is_finite() {
         return None;
     }
-    let max = max as f64;
-    if max > 0.0 && norm > max {
-        let c = (max / (norm + 1e-6)) as f32;
+    let c = clip_factor(norm, max);
+    if c != 1.0 {
         for g in grad.iter_mut() {
             *g *= c;
         }
@@ -822,10 +877,19 @@ impl Pqn {
         if !loss.is_finite() {
             return None;
         }
-        clip_global_norm(&mut self.grad, self.cfg.max_grad_norm)?;
-        let lr = self.learning_rate();
-        self.opt
-            .step(&self.cfg, lr, &mut self.net.params, &self.grad);
+        let norm = global_norm(&self.grad);
+        if !norm.is_finite() {
+            return None;
+        }
+        let scale = clip_factor(norm, self.cfg.max_grad_norm);
+        // The clip's scaling and the optimiser's step, elementwise, one range per member: the
+        // square root and division of every parameter were the update's largest serial part.
+        let rule = self.opt.next_rule(&self.cfg, self.learning_rate());
+        let OptimizerState { m, v, .. } = &mut self.opt;
+        self.team.for_each_range_mut(
+            [&mut self.net.params, &mut self.grad, m, v],
+            |_, [p, g, m, v]| rule.apply(p, g, scale, m, v),
+        );
         Some((loss, (qs / rows as f64) as f32))
     }
 

@@ -158,6 +158,37 @@ impl Team {
             }
         });
     }
+
+    /// `f(member, ranges)` on every member, where `ranges` are the member's range of each of
+    /// `slices` (all of one length), cut at the same multiples of 8 for all: elementwise work
+    /// split by range gets the bits it gets on the whole (an optimiser's step).
+    pub fn for_each_range_mut<const K: usize>(
+        &mut self,
+        slices: [&mut [f32]; K],
+        f: impl Fn(usize, [&mut [f32]; K]) + Sync,
+    ) {
+        let n = slices.first().map_or(0, |s| s.len());
+        assert!(
+            slices.iter().all(|s| s.len() == n),
+            "for_each_range_mut: slices of different lengths"
+        );
+        struct Ptrs<const K: usize>([*mut f32; K]);
+        // SAFETY: the members' ranges are disjoint (below), and f32 is Send.
+        unsafe impl<const K: usize> Sync for Ptrs<K> {}
+        let ptrs = Ptrs(slices.map(|s| s.as_mut_ptr()));
+        let chunk = n.div_ceil(self.size).next_multiple_of(8);
+        self.run(&|member| {
+            let ptrs = &ptrs;
+            let lo = (member * chunk).min(n);
+            let hi = (lo + chunk).min(n);
+            // SAFETY: lo..hi lies in every slice and no two members' ranges overlap; `run`
+            // returns only after every member is done with its range.
+            let ranges = ptrs
+                .0
+                .map(|p| unsafe { std::slice::from_raw_parts_mut(p.add(lo), hi - lo) });
+            f(member, ranges);
+        });
+    }
 }
 
 /// `f(i, &mut items[i])` for every item, on the calling thread and on `pool`'s workers (none:
@@ -315,6 +346,33 @@ mod tests {
                     });
                 }
                 assert!(items.iter().all(|it| it.1 == 30), "{n} items");
+            }
+        }
+    }
+
+    #[test]
+    fn ranges_cover_every_element_once_at_the_same_cuts() {
+        for size in 1..=3 {
+            let mut team = Team::new(size, "test");
+            for n in [0usize, 1, 8, 9, 100, 3335] {
+                let (mut a, mut b) = (vec![0.0f32; n], vec![0.0f32; n]);
+                team.for_each_range_mut([&mut a, &mut b], |m, [ra, rb]| {
+                    assert_eq!(ra.len(), rb.len());
+                    for (x, y) in ra.iter_mut().zip(rb.iter_mut()) {
+                        *x += 1.0;
+                        *y += m as f32;
+                    }
+                });
+                assert!(a.iter().all(|&x| x == 1.0), "size {size}, {n} elements");
+                // Member m's range starts at a multiple of 8 and ranges come in member order.
+                for w in b.windows(2) {
+                    assert!(w[1] == w[0] || w[1] == w[0] + 1.0);
+                }
+                for (i, w) in b.windows(2).enumerate() {
+                    if w[1] != w[0] {
+                        assert_eq!((i + 1) % 8, 0, "a cut at {}", i + 1);
+                    }
+                }
             }
         }
     }
