@@ -143,16 +143,25 @@ fn pqn_train_writes_a_layer_norm_policy_that_eval_loads() {
     assert_eq!(v["episodes"], 4);
 }
 
+/// `args` with `--envs n`.
+fn with_envs(mut args: Vec<String>, n: &str) -> Vec<String> {
+    let i = args.iter().position(|a| a == "--envs").unwrap();
+    args[i + 1] = n.into();
+    args
+}
+
 #[test]
 fn pqn_resume_and_thread_count_leave_the_network_unchanged() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let args = tiny(run.to_str().unwrap(), "plain", "1");
+    // 128 envs: acting is two 64-row shards (on the env's step helper as well as the caller)
+    // and each minibatch four (on the update's team of two), so the second thread takes part.
+    let args = with_envs(tiny(run.to_str().unwrap(), "plain", "1"), "128");
     ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let finished = std::fs::read(run.join("policy.safetensors")).unwrap();
     // The same run on two threads.
     let two = dir.path().join("two");
-    let args = tiny(two.to_str().unwrap(), "plain", "2");
+    let args = with_envs(tiny(two.to_str().unwrap(), "plain", "2"), "128");
     ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert_eq!(
         std::fs::read(two.join("policy.safetensors")).unwrap(),
