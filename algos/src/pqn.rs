@@ -9,9 +9,9 @@
 //! Parallelism: the batched forward (acting) and each minibatch's gradient run on shards of
 //! `SHARD_ROWS` rows whose results are combined in shard order, so the bits do not depend on the
 //! thread count; the threads only decide who computes which shard. Acting's shards go to the
-//! learner's rayon pool; the update's go to a `team::Team` kept for it, whose helpers wait
-//! for the next minibatch spinning, since a minibatch's shard is less work than rayon's
-//! hand-over of it costs.
+//! calling thread and a rayon pool (in `train`, the env's step helpers: `share_acting_pool`);
+//! the update's go to a `team::Team` kept for it, whose helpers wait for the next minibatch
+//! spinning, since a minibatch's shard is less work than rayon's hand-over of it costs.
 
 use crate::argmax::epsilon_greedy;
 use crate::checkpoint::{
