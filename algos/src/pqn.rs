@@ -578,15 +578,18 @@ pub(crate) fn clip_global_norm(grad: &mut [f32], max: f32) -> Option<f64> {
 
 /// The worker threads of a learner's update (none for one thread: the caller's).
 pub(crate) fn learner_pool(threads: usize, name: &'static str) -> Option<Arc<rayon::ThreadPool>> {
-    (threads > 1).then(|| {
-        Arc::new(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .thread_name(move |i| format!("coopmerge-{name}-{i}"))
-                .build()
-                .expect("cannot start the rayon thread pool"),
-        )
-    })
+    (threads > 1).then(|| named_pool(threads, name))
+}
+
+/// A rayon pool of `threads` threads named `coopmerge-{name}-{i}`.
+fn named_pool(threads: usize, name: &'static str) -> Arc<rayon::ThreadPool> {
+    Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(move |i| format!("coopmerge-{name}-{i}"))
+            .build()
+            .expect("cannot start the rayon thread pool"),
+    )
 }
 
 /// Run `f` (a whole update) on a worker of `pool`, or here without one. On a worker, each
@@ -717,15 +720,7 @@ impl Pqn {
             })
             .collect();
         // Acting's helpers, one fewer than the threads: the calling thread takes shards too.
-        let pool = (threads > 1).then(|| {
-            Arc::new(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads - 1)
-                    .thread_name(|i| format!("coopmerge-pqn-act-{i}"))
-                    .build()
-                    .expect("cannot start the rayon thread pool"),
-            )
-        });
+        let pool = (threads > 1).then(|| named_pool(threads - 1, "pqn-act"));
         Ok(Pqn {
             exploration: Exploration::new(cfg.max_steps, cfg.eps_fraction, cfg.eps_end),
             opt: OptimizerState::new(np),

@@ -18,9 +18,9 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 
-/// Looks at the job counter before a helper sleeps (about 20-50 µs on the project's Zen 3
-/// VM): longer than the serial steps of an update between two jobs, short beside the envs'
-/// step between two updates.
+/// Looks at the job counter before a helper sleeps, or at a finish counter before a waiting
+/// thread yields (about 20-50 µs on the project's Zen 3 VM): longer than the serial steps of
+/// an update between two jobs, short beside the envs' step between two updates.
 const SPINS_BEFORE_SLEEP: u32 = 1 << 12;
 
 type Job<'a> = &'a (dyn Fn(usize) + Sync);
@@ -120,16 +120,7 @@ impl Team {
         sh.publish();
         let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
         let helpers = self.size - 1;
-        let mut spins = 0u32;
-        while sh.done.load(Ordering::Acquire) < helpers {
-            spins = spins.saturating_add(1);
-            if spins < SPINS_BEFORE_SLEEP {
-                std::hint::spin_loop();
-            } else {
-                // A helper descheduled by another process: let it have the core.
-                std::thread::yield_now();
-            }
-        }
+        spin_until(|| sh.done.load(Ordering::Acquire) >= helpers);
         *sh.job.lock().unwrap_or_else(|e| e.into_inner()) = None;
         if let Err(p) = mine {
             resume_unwind(p);
@@ -141,19 +132,15 @@ impl Team {
 
     /// `f(i, &mut items[i])` for every item, item `i` on member `i % size`.
     pub fn for_each_mut<T: Send>(&mut self, items: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
-        struct Items<T>(*mut T, usize);
-        // SAFETY: members touch disjoint items (below), and `T: Send` lets them move between
-        // threads.
-        unsafe impl<T: Send> Sync for Items<T> {}
-        let items = Items(items.as_mut_ptr(), items.len());
+        let n = items.len();
+        let items = ItemPtr(items.as_mut_ptr());
         let size = self.size;
         self.run(&|member| {
-            let items = &items;
             let mut i = member;
-            while i < items.1 {
-                // SAFETY: i < len, and i ≡ member (mod size) gives each index to exactly one
+            while i < n {
+                // SAFETY: i < n, and i ≡ member (mod size) gives each index to exactly one
                 // member; `run` returns only after every member is done with its items.
-                f(i, unsafe { &mut *items.0.add(i) });
+                f(i, unsafe { items.get(i) });
                 i += size;
             }
         });
@@ -211,16 +198,11 @@ pub fn claim_each_mut<T: Send>(
             return;
         }
     };
-    struct Items<T>(*mut T);
-    // SAFETY: each index is claimed by exactly one thread (the counter below), and `T: Send`
-    // lets an item move to the thread that claimed it.
-    unsafe impl<T: Send> Sync for Items<T> {}
     let n = items.len();
-    let items = Items(items.as_mut_ptr());
+    let items = ItemPtr(items.as_mut_ptr());
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
     let work = || {
-        let items = &items;
         loop {
             let i = next.fetch_add(1, Ordering::Relaxed);
             if i >= n {
@@ -236,7 +218,7 @@ pub fn claim_each_mut<T: Send>(
             }
             let _count = Count(&finished);
             // SAFETY: i < n, claimed by this thread alone; the scope below outlives the use.
-            f(i, unsafe { &mut *items.0.add(i) });
+            f(i, unsafe { items.get(i) });
         }
     };
     pool.in_place_scope(|scope| {
@@ -244,16 +226,41 @@ pub fn claim_each_mut<T: Send>(
             scope.spawn(|_| work());
         }
         work();
-        let mut spins = 0u32;
-        while finished.load(Ordering::Acquire) < n {
-            spins = spins.saturating_add(1);
-            if spins < SPINS_BEFORE_SLEEP {
-                std::hint::spin_loop();
-            } else {
-                std::thread::yield_now();
-            }
-        }
+        spin_until(|| finished.load(Ordering::Acquire) >= n);
     });
+}
+
+/// The items of a slice that threads share out, each index to exactly one of them.
+struct ItemPtr<T>(*mut T);
+
+// SAFETY: callers hand each index to one thread only (`get`), and `T: Send` lets an item move
+// to the thread that has it.
+unsafe impl<T: Send> Sync for ItemPtr<T> {}
+
+impl<T> ItemPtr<T> {
+    /// Item `i`.
+    ///
+    /// # Safety
+    /// `i` is within the slice, no other thread holds item `i`, and the slice outlives the
+    /// reference.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn get(&self, i: usize) -> &mut T {
+        unsafe { &mut *self.0.add(i) }
+    }
+}
+
+/// Wait until `done()`: spinning for `SPINS_BEFORE_SLEEP` looks, then yielding, since a
+/// thread being waited for that another process has descheduled may need this core.
+fn spin_until(done: impl Fn() -> bool) {
+    let mut spins = 0u32;
+    while !done() {
+        spins = spins.saturating_add(1);
+        if spins < SPINS_BEFORE_SLEEP {
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
+        }
+    }
 }
 
 impl Drop for Team {

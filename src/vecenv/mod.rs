@@ -611,8 +611,8 @@ pub struct VecEnv {
     n_envs: usize,
     autoreset: Autoreset,
     state: State,
-    /// the threads beside the caller's (`Par::helpers`)
-    /// the step's helper threads (shared with a learner's acting: `helpers`)
+    /// the threads beside the caller's (`Par::helpers`), shared with a learner's acting
+    /// (`helpers`)
     pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     par: Par,
     /// env steps taken since construction (a vector step of N envs counts N)
@@ -723,6 +723,7 @@ impl VecEnv {
     pub fn helpers(&self) -> Option<std::sync::Arc<rayon::ThreadPool>> {
         self.pool.clone()
     }
+
     /// Change the car-count range of the episodes that start from now on (a curriculum
     /// stage); running episodes keep their cars.
     pub fn set_car_range(&mut self, min_cars: usize, max_cars: usize) -> Result<(), EnvError> {
