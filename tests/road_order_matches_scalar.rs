@@ -4,7 +4,8 @@
 //! car passing another (which breaks the road order until the lane is sorted again). Spec 5.2
 //! (leaders and the ring rule) and 6.1 (neighbour roles, ties to the lowest index).
 
-use coopmerge::engine::batch::Chunk;
+use coopmerge::belief::Evidence;
+use coopmerge::engine::batch::{BeliefModel, Chunk};
 use coopmerge::engine::simd::{road_order_check, LANES};
 use coopmerge::model::cidm::Cars;
 use coopmerge::model::config::{NegativeGap, ScenarioConfig, MAX_CARS};
@@ -58,9 +59,46 @@ fn scene() -> impl Strategy<Value = Scenario> {
     })
 }
 
+/// Each lane's scene as bits (NaN-proof equality).
+fn lane_bits(chunk: &Chunk) -> Vec<u64> {
+    chunk
+        .read_lanes()
+        .iter()
+        .flat_map(|sc| {
+            let n = sc.n_cars();
+            let cars = (0..n).flat_map(move |k| {
+                [
+                    sc.car_s()[k],
+                    sc.car_v[k],
+                    sc.car_a[k],
+                    sc.cooperation[k],
+                    sc.desired_speed[k],
+                ]
+            });
+            [sc.ego.s, sc.ego.v, sc.ego.a, sc.t as f64, n as f64]
+                .into_iter()
+                .chain(cars)
+                .map(f64::to_bits)
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+/// The belief evidence as bits (its times to merge are NaN at the merge point at rest).
+fn evidence_bits(e: &Evidence) -> Vec<u64> {
+    [e.l_yield, e.ttm_b]
+        .into_iter()
+        .chain(e.l_no)
+        .chain(e.ttm_a)
+        .map(f64::to_bits)
+        .chain(e.differs.map(u64::from))
+        .collect()
+}
+
 /// Step the four scenes in one chunk and alone in the scalar engine, once per entry of
-/// `actions`, comparing state, outcomes, observations and neighbour roles after every step;
-/// returns the chunk.
+/// `actions`, comparing state, outcomes, observations, neighbour roles and the belief
+/// updater's evidence (`Chunk::step_observed`, which must also move the chunk as `step` does)
+/// after every step; returns the chunk.
 fn check_chunk_against_scalar(
     mut scs: [Scenario; LANES],
     actions: &[[u8; LANES]],
@@ -70,12 +108,35 @@ fn check_chunk_against_scalar(
     for (l, sc) in scs.iter().enumerate() {
         chunk.write_lane(l, sc);
     }
+    let mut model = BeliefModel::default();
     for (step, acts) in actions.iter().enumerate() {
+        // The belief updater's step (the model's C-IDM beside the true one) must move the
+        // chunk as the plain step does, and its evidence must be the scalar updater's.
+        let mut observed = chunk;
+        let observed_outcomes = observed
+            .step_observed(acts, cfg, MAX_CARS, &mut model)
+            .unwrap();
         let outcomes = chunk.step(acts, cfg, MAX_CARS).unwrap();
+        prop_assert_eq!(observed_outcomes.each(cfg), outcomes);
+        prop_assert_eq!(
+            lane_bits(&observed),
+            lane_bits(&chunk),
+            "observed step {}",
+            step
+        );
+        let evidence = model.evidence(&observed, &chunk.features_raw(false, MAX_CARS));
         let mut obs = [0.0f32; OBS_DIM * LANES];
         let roles = chunk.observe_with_roles(cfg.observe_cooperation, MAX_CARS, &mut obs);
         for l in 0..LANES {
+            let prev = scs[l];
             let o = scs[l].step(acts[l], cfg);
+            prop_assert_eq!(
+                evidence_bits(&evidence[l]),
+                evidence_bits(&Evidence::from_transition(&prev, acts[l], &scs[l], cfg)),
+                "evidence lane {} step {}",
+                l,
+                step
+            );
             let got = chunk.read_lane(l);
             let sc = &scs[l];
             prop_assert_eq!(got.ego, sc.ego, "lane {} ego at step {}", l, step);
@@ -263,6 +324,50 @@ fn both_kernels<const EGO: bool>(
     (irregular, out)
 }
 
+/// The tie-free kernel that computes the belief updater's model beside the true cars, and the
+/// tie-free kernel on the model's cars alone (every level 1, desired speed 5 m/s): [fused true
+/// acceleration, fused model acceleration, fused model IDM, the model's acceleration alone, the
+/// model's IDM alone].
+fn fused_and_model(
+    ego: coopmerge::engine::simd::EgoX4,
+    chunk: &Chunk,
+    gap: NegativeGap,
+) -> [[coopmerge::engine::simd::F; MAX_CARS]; 5] {
+    use coopmerge::engine::simd::{
+        cidm_accelerations_road_order_tie_free, cidm_accelerations_road_order_tie_free_and_model,
+        ModelOut, F,
+    };
+    let mut out = [[F::ZERO; MAX_CARS]; 5];
+    let [a, yes, no, a_model, i_model] = &mut out;
+    let (s, v, c, d) = (
+        chunk.car_s(),
+        chunk.car_v(),
+        chunk.cooperation(),
+        chunk.desired_speed(),
+    );
+    let mut model = ModelOut {
+        desired_speed: F::splat(5.0),
+        yes,
+        no,
+    };
+    cidm_accelerations_road_order_tie_free_and_model(
+        ego,
+        Cars::new(s, v, c, d),
+        gap,
+        a,
+        &mut model,
+    );
+    let (ones, fives) = ([F::splat(1.0); MAX_CARS], [F::splat(5.0); MAX_CARS]);
+    cidm_accelerations_road_order_tie_free::<true, true>(
+        ego,
+        Cars::new(s, v, &ones, &fives),
+        gap,
+        a_model,
+        i_model,
+    );
+    out
+}
+
 /// An ego's speed, at rest one time in four.
 fn ego_speed() -> impl Strategy<Value = f64> {
     prop_oneof![1 => Just(0.0), 3 => 0.0..8.0f64]
@@ -371,6 +476,12 @@ proptest! {
                 prop_assert_eq!(irregular, 0, "a tie-free chunk needs no fallback");
                 same(&a_tf, &a, "acceleration")?;
                 same(&i_tf, &i, "IDM")?;
+                // The belief updater's fused kernel: the true cars' bits unchanged, and the
+                // model's those of the kernel run on the model's cars.
+                let [a_fused, yes, no, a_model, i_model] = fused_and_model(ego, &chunk, gap);
+                same(&a_fused, &a, "acceleration beside the model")?;
+                same(&yes, &a_model, "the model's acceleration")?;
+                same(&no, &i_model, "the model's IDM")?;
                 // The burn-in's variant: the same cars with an ego they cannot see (at the
                 // ramp start), against the checked kernel given that ego.
                 let hidden = EgoX4 { s: F::ZERO, v: chunk.ego_v, main: F::ZERO };
@@ -384,6 +495,10 @@ proptest! {
                 let (_, [a, i, a_tf, i_tf]) = both_kernels::<true>(ramp, &chunk, gap);
                 same(&a_tf, &a, "acceleration with the egos on the ramp")?;
                 same(&i_tf, &i, "IDM with the egos on the ramp")?;
+                let [a_fused, yes, no, a_model, i_model] = fused_and_model(ramp, &chunk, gap);
+                same(&a_fused, &a, "acceleration beside the model, egos on the ramp")?;
+                same(&yes, &a_model, "the model's acceleration, egos on the ramp")?;
+                same(&no, &i_model, "the model's IDM, egos on the ramp")?;
                 compared += 1;
             }
             chunk.step(acts, &cfg, MAX_CARS).unwrap();

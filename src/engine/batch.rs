@@ -684,92 +684,247 @@ impl Chunk {
         std::array::from_fn(|l| self.read_lane(l))
     }
 
-    /// The belief updater's evidence for the transition of each lane from `self` (a copy of the
-    /// pre-step chunk, which this turns into the updater's model) with `actions` (`m` lanes) to
-    /// `next` (the chunk after the true step), whose raw features without cooperation levels
-    /// are `y`: the batched twin of `belief::Evidence::from_transition`. The common prediction
-    /// (every car c = 1, desired speed 5) and the no-yield accelerations run in SIMD; the rare
-    /// cars whose acceleration depends on their level get their alternative scene in one pass.
-    ///
-    /// The model's ego is `next`'s: the ego's motion depends on its action alone, so the model
-    /// moves only the cars. It no longer copies the chunk a second time, repeats the true
-    /// step's ego motion and collision tests, or recomputes `next`'s features (3 % of the
-    /// belief-on rate together, docs/benchmarks.md).
-    pub(crate) fn belief_evidence(
+    /// `step_lanes` that also keeps, in `model`, what the belief updater needs of the
+    /// scenes before the step: its prediction of every car (c = 1, desired speed 5 m/s), the
+    /// alternative of each car whose acceleration depends on its level, and each car's time to
+    /// merge. `BeliefModel::evidence` then compares them with the scenes after the step. The
+    /// common case (every lane tie-free) computes the model's accelerations beside the true
+    /// ones from one leader search (`simd::cidm_accelerations_road_order_tie_free_and_model`),
+    /// and no copy of the chunk is made: copying the 3.2 kB chunk to run the model on it was
+    /// 11 % of a belief-on step and its second C-IDM pass 10 % (docs/benchmarks.md).
+    pub fn step_observed(
         &mut self,
-        m: usize,
-        next: &Chunk,
-        y: &[F; OBS_DIM],
+        actions: &[u8],
         cfg: &ScenarioConfig,
         n_max: usize,
-    ) -> [Evidence; LANES] {
-        let n_max = self.live_slots(n_max);
-        for k in 0..n_max {
-            self.cooperation[k] = F::splat(1.0);
-            self.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
+        model: &mut BeliefModel,
+    ) -> Result<LaneOutcomes, ChunkActionError> {
+        check_actions(actions)?;
+        Ok(self.step_lanes_observed(actions, cfg, n_max, &mut [F::ZERO; MAX_CARS], model))
+    }
+
+    /// `step_observed` for actions the caller has checked, with the caller's scratch for the
+    /// accelerations (`step_lanes_with`'s).
+    pub(crate) fn step_lanes_observed(
+        &mut self,
+        actions: &[u8],
+        cfg: &ScenarioConfig,
+        n_max: usize,
+        acc: &mut [F; MAX_CARS],
+        model: &mut BeliefModel,
+    ) -> LaneOutcomes {
+        debug_assert!(check_actions(actions).is_ok(), "{actions:?}");
+        let n = self.live_slots(n_max);
+        self.accelerations_and_model(cfg, n, acc, model);
+        model.keep(self, actions.len(), n);
+        let (outcomes, broken) = self.advance(actions, acc, cfg, n);
+        self.sort_lanes(broken);
+        outcomes
+    }
+
+    /// The true accelerations into `acc[..n]`, and the model's (`BeliefModel::a_yes`, `a_no`).
+    fn accelerations_and_model(
+        &self,
+        cfg: &ScenarioConfig,
+        n: usize,
+        acc: &mut [F; MAX_CARS],
+        model: &mut BeliefModel,
+    ) {
+        if self.tie_free == (1 << LANES) - 1 {
+            let cars = Cars::new(
+                &self.car_s[..n],
+                &self.car_v[..n],
+                &self.cooperation[..n],
+                &self.desired_speed[..n],
+            );
+            simd::cidm_accelerations_road_order_tie_free_and_model(
+                self.ego_x4(),
+                cars,
+                cfg.idm_negative_gap,
+                &mut acc[..n],
+                &mut simd::ModelOut {
+                    desired_speed: F::splat(GUESSED_DESIRED_SPEED),
+                    yes: &mut model.a_yes[..n],
+                    no: &mut model.a_no[..n],
+                },
+            );
+            return;
         }
-        // c = 0 never yields (spec 5.3 notes): the plain IDM is every car's no-yield acceleration.
-        let (a_yes, a_no) = self.accelerations_and_idm(cfg, n_max);
-        let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - self.ego_s) / self.ego_v).to_array();
-        // The likelihoods come once the cars have moved, below.
-        let mut out: [Evidence; LANES] = std::array::from_fn(|l| Evidence::new(0.0, ttm_b[l]));
-        // What the alternative scenes need from the scene before the step: the lanes where
-        // car k's acceleration depends on its level, and car k moved under its no-yield one.
-        let mut differs = [0u8; MAX_CARS];
-        let (mut s_alt, mut v_alt) = ([F::ZERO; MAX_CARS], [F::ZERO; MAX_CARS]);
-        // Slot k holds a different car in each lane: the evidence is indexed by car id.
-        let mut ids = [[0usize; LANES]; MAX_CARS];
-        for k in 0..n_max {
-            let s_prev = self.car_s[k].to_array();
+        // The rare chunk with a tie or a pass: the model on a copy with its levels and speeds,
+        // through the same checked kernel and literal fallback as the true cars.
+        self.accelerations_with::<false, true>(cfg, n, acc, &mut []);
+        let mut copy = *self;
+        for k in 0..n {
+            copy.cooperation[k] = F::splat(1.0);
+            copy.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
+        }
+        copy.accelerations_with::<true, true>(cfg, n, &mut model.a_yes, &mut model.a_no);
+    }
+}
+
+/// The belief updater's side of a chunk step (`Chunk::step_lanes_observed`): what it keeps of
+/// the scenes before the step, then the evidence of each lane's transition
+/// (`BeliefModel::evidence`), the batched twin of `belief::Evidence::from_transition`. The
+/// common prediction (every car c = 1, desired speed 5) and the no-yield accelerations run in
+/// SIMD; the rare cars whose acceleration depends on their level get their alternative scene
+/// in one pass. A scratch that a task reuses for all its chunks: what it holds between steps
+/// does not matter.
+///
+/// The model's ego is the true one after the step: the ego's motion depends on its action
+/// alone, so the model moves only the cars.
+#[derive(Debug, Clone)]
+pub struct BeliefModel {
+    /// the model's accelerations: every car at c = 1 (`a_yes`), and its plain IDM (`a_no`, what
+    /// it takes if it does not yield: c = 0 never yields, spec 5.3 notes)
+    a_yes: [F; MAX_CARS],
+    a_no: [F; MAX_CARS],
+    /// the cars of the common prediction, moved under `a_yes`, in the slots they had before the
+    /// step, with their ids (the neighbour searches' tie-break)
+    car_s: [F; MAX_CARS],
+    car_v: [F; MAX_CARS],
+    car_a: [F; MAX_CARS],
+    car_id: [F; MAX_CARS],
+    /// `Chunk::tie_free` of the common prediction
+    tie_free: u32,
+    /// live slots and the lanes that hold envs (the rest are padding)
+    n: usize,
+    m: usize,
+    /// cars per lane before the step
+    n_cars: [usize; LANES],
+    /// the lanes where slot k's acceleration depends on its level, its car's position and
+    /// speed moved under the no-yield acceleration, and the car id of each slot per lane
+    differs: [u8; MAX_CARS],
+    s_alt: [F; MAX_CARS],
+    v_alt: [F; MAX_CARS],
+    ids: [[u8; LANES]; MAX_CARS],
+    evidence: [Evidence; LANES],
+}
+
+impl Default for BeliefModel {
+    fn default() -> Self {
+        BeliefModel {
+            a_yes: [F::ZERO; MAX_CARS],
+            a_no: [F::ZERO; MAX_CARS],
+            car_s: [F::ZERO; MAX_CARS],
+            car_v: [F::ZERO; MAX_CARS],
+            car_a: [F::ZERO; MAX_CARS],
+            car_id: [F::ZERO; MAX_CARS],
+            tie_free: 0,
+            n: 0,
+            m: 0,
+            n_cars: [0; LANES],
+            differs: [0; MAX_CARS],
+            s_alt: [F::ZERO; MAX_CARS],
+            v_alt: [F::ZERO; MAX_CARS],
+            ids: [[0; LANES]; MAX_CARS],
+            evidence: std::array::from_fn(|_| Evidence::new(0.0, 0.0)),
+        }
+    }
+}
+
+impl BeliefModel {
+    /// Cars per lane before the step (the cars the evidence is about).
+    pub fn lane_cars(&self) -> [usize; LANES] {
+        self.n_cars
+    }
+
+    /// Keep what the evidence needs of `pre`, the chunk before its step (`m` lanes of envs, `n`
+    /// live slots), once `a_yes` and `a_no` hold the model's accelerations.
+    fn keep(&mut self, pre: &Chunk, m: usize, n: usize) {
+        (self.n, self.m, self.n_cars) = (n, m, pre.lane_cars());
+        let ttm_b = ((F::splat(CIDM_MERGE_LANE_LENGTH) - pre.ego_s) / pre.ego_v).to_array();
+        // The likelihoods come once the scenes after the step are known (`evidence`).
+        for (l, e) in self.evidence.iter_mut().enumerate() {
+            e.ttm_b = ttm_b[l];
+            e.ttm_a = [0.0; MAX_CARS];
+            e.differs = [false; MAX_CARS];
+        }
+        let lanes = (1u32 << m) - 1;
+        for k in 0..n {
+            // Slot k holds a different car in each lane: the evidence is indexed by car id.
+            let id = pre.car_id[k].to_array();
+            self.ids[k] = id.map(|i| i as u8);
             // The four lanes' times to the merge point in one division (an empty slot's
             // quotient is never read).
-            let ttm = ((F::splat(MAIN_LANE_LENGTH) - self.car_s[k]) / self.car_v[k]).to_array();
-            let (a_n, a_y) = (a_no[k].to_array(), a_yes[k].to_array());
-            let id = self.car_id[k].to_array();
-            for l in 0..m {
-                if s_prev[l] != f64::INFINITY {
-                    ids[k][l] = id[l] as usize;
-                    out[l].ttm_a[ids[k][l]] = ttm[l];
-                    differs[k] |= u8::from(a_n[l].to_bits() != a_y[l].to_bits()) << l;
-                }
+            let ttm = ((F::splat(MAIN_LANE_LENGTH) - pre.car_s[k]) / pre.car_v[k]).to_array();
+            for l in (0..m).filter(|&l| k < self.n_cars[l]) {
+                self.evidence[l].ttm_a[usize::from(self.ids[k][l])] = ttm[l];
             }
-            if differs[k] != 0 {
-                let (mut s_k, mut v_k, mut a_k) = ([self.car_s[k]], [self.car_v[k]], [F::ZERO]);
-                simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[a_no[k]]);
-                (s_alt[k], v_alt[k]) = (s_k[0], v_k[0]);
+            // The lanes where the two accelerations differ in their bits, in one comparison.
+            let bits = |x: F| wide::bytemuck::cast::<F, wide::i64x4>(x);
+            let same = bits(self.a_no[k]).simd_eq(bits(self.a_yes[k])).to_bitmask();
+            let present = pre.car_s[k].simd_lt(F::splat(f64::INFINITY)).to_bitmask();
+            let differs = (!same & present & lanes) as u8;
+            self.differs[k] = differs;
+            if differs != 0 {
+                let (mut s_k, mut v_k, mut a_k) = ([pre.car_s[k]], [pre.car_v[k]], [F::ZERO]);
+                simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[self.a_no[k]]);
+                (self.s_alt[k], self.v_alt[k]) = (s_k[0], v_k[0]);
             }
         }
-        // The common prediction: every car under its c = 1 acceleration, and the true ego.
-        self.move_cars(&a_yes, n_max);
-        (self.ego_s, self.ego_v, self.ego_a, self.ego_main) =
-            (next.ego_s, next.ego_v, next.ego_a, next.ego_main);
-        let sq = simd::squared_distance(y, &self.features_raw(false, n_max)).to_array();
-        for (l, e) in out.iter_mut().enumerate() {
+        // The common prediction: every car under its c = 1 acceleration.
+        self.car_s[..n].copy_from_slice(&pre.car_s[..n]);
+        self.car_v[..n].copy_from_slice(&pre.car_v[..n]);
+        self.car_id[..n].copy_from_slice(&pre.car_id[..n]);
+        let (broken, close) = simd::propagate_and_check(
+            &mut self.car_s[..n],
+            &mut self.car_v[..n],
+            &mut self.car_a[..n],
+            &self.a_yes[..n],
+            pre.n_cars,
+        );
+        self.tie_free = !(broken | close) & ((1 << LANES) - 1);
+    }
+
+    /// The raw features (levels not observed) of the common prediction with the ego of `next`.
+    fn features(&self, next: &Chunk, ties_possible: bool) -> [F; OBS_DIM] {
+        let n = self.n;
+        simd::features_raw::<false>(
+            next.ego_main,
+            next.ego_s,
+            next.ego_v,
+            next.ego_a,
+            &self.car_s[..n],
+            &self.car_v[..n],
+            // not read: the levels are not observed
+            &self.car_id[..n],
+            &self.car_id[..n],
+            ties_possible,
+            false,
+            &mut [F::ZERO; 4],
+        )
+    }
+
+    /// The evidence of each lane's transition to `next` (the chunk after the step that
+    /// `Chunk::step_lanes_observed` kept this from), whose raw features without cooperation
+    /// levels are `y`.
+    pub fn evidence(&mut self, next: &Chunk, y: &[F; OBS_DIM]) -> &[Evidence; LANES] {
+        let sq = simd::squared_distance(y, &self.features(next, self.tie_free != (1 << LANES) - 1))
+            .to_array();
+        for (l, e) in self.evidence.iter_mut().enumerate() {
             e.l_yield = likelihood_of(sq[l]);
             e.l_no = [e.l_yield; MAX_CARS];
         }
-        for k in (0..n_max).filter(|&k| differs[k] != 0) {
+        for k in (0..self.n).filter(|&k| self.differs[k] != 0) {
             // The alternative scenes of car k in every lane where it matters, in one SIMD pass:
-            // the common prediction with car k moved under its no-yield acceleration.
+            // the common prediction with car k moved under its no-yield acceleration (any tie
+            // possible).
+            let differs = self.differs[k];
             let mask = F::new(std::array::from_fn(|l| {
-                f64::from_bits(if differs[k] >> l & 1 != 0 {
-                    u64::MAX
-                } else {
-                    0
-                })
+                f64::from_bits(if differs >> l & 1 != 0 { u64::MAX } else { 0 })
             }));
-            let kept = (self.car_s[k], self.car_v[k], self.tie_free);
-            self.car_s[k] = mask.select(s_alt[k], kept.0);
-            self.car_v[k] = mask.select(v_alt[k], kept.1);
-            self.tie_free = 0;
-            let sq_alt = simd::squared_distance(y, &self.features_raw(false, n_max)).to_array();
-            (self.car_s[k], self.car_v[k], self.tie_free) = kept;
-            for l in (0..m).filter(|&l| differs[k] >> l & 1 != 0) {
-                out[l].l_no[ids[k][l]] = likelihood_of(sq_alt[l]);
-                out[l].differs[ids[k][l]] = true;
+            let kept = (self.car_s[k], self.car_v[k]);
+            self.car_s[k] = mask.select(self.s_alt[k], kept.0);
+            self.car_v[k] = mask.select(self.v_alt[k], kept.1);
+            let sq_alt = simd::squared_distance(y, &self.features(next, true)).to_array();
+            (self.car_s[k], self.car_v[k]) = kept;
+            for l in (0..self.m).filter(|&l| differs >> l & 1 != 0) {
+                let i = usize::from(self.ids[k][l]);
+                self.evidence[l].l_no[i] = likelihood_of(sq_alt[l]);
+                self.evidence[l].differs[i] = true;
             }
         }
-        out
+        &self.evidence
     }
 }
 

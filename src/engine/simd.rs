@@ -202,13 +202,14 @@ fn cidm_kernel<const IDM: bool>(
             lead_v[i0 + c] = found.select(best_v[c], ring_v);
         }
     }
-    idm_pass::<IDM>(
+    idm_pass::<IDM, false>(
         cars,
         |k| (lead_v[k], gap[k]),
         &merging,
         negative_gap,
         out,
         idm_out,
+        &mut ModelOut::none(),
     );
 }
 
@@ -267,29 +268,55 @@ impl MergingX4 {
 /// take.select(a, out[k])` compiles to a masked store, `vmaskmovpd`, microcoded on AMD cores.
 /// The two IDMs of a car share their free-road term (v / v_des)⁴, one division.
 #[inline(always)]
-fn idm_pass<const IDM: bool>(
+fn idm_pass<const IDM: bool, const MODEL: bool>(
     cars: Cars<'_, F>,
     leader: impl Fn(usize) -> (F, F),
     m: &MergingX4,
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
+    model: &mut ModelOut<'_>,
 ) {
     // One loop per option, each with the option a constant: matched inside the loop, it cost
     // a test and a branch per IDM.
     match negative_gap {
         NegativeGap::Formula => {
-            idm_pass_with::<IDM>(cars, leader, m, NegativeGap::Formula, out, idm_out)
+            idm_pass_with::<IDM, MODEL>(cars, leader, m, NegativeGap::Formula, out, idm_out, model)
         }
         NegativeGap::Brake => {
-            idm_pass_with::<IDM>(cars, leader, m, NegativeGap::Brake, out, idm_out)
+            idm_pass_with::<IDM, MODEL>(cars, leader, m, NegativeGap::Brake, out, idm_out, model)
         }
     }
 }
 
-/// `idm_pass` for one value of `negative_gap`.
+/// The belief updater's model of the same cars (`cidm_accelerations_road_order_tie_free_and_model`):
+/// every car at cooperation level 1 with one desired speed, m/s. Its C-IDM accelerations go
+/// into `yes` and its plain IDM ones (what a c = 0 driver takes, who never yields) into `no`,
+/// slots `0..n` as the true cars' `out`.
+pub struct ModelOut<'a> {
+    pub desired_speed: F,
+    pub yes: &'a mut [F],
+    pub no: &'a mut [F],
+}
+
+impl ModelOut<'_> {
+    /// No model: the kernels that compute the true cars alone.
+    #[inline(always)]
+    fn none() -> ModelOut<'static> {
+        ModelOut {
+            desired_speed: sp(0.0),
+            yes: &mut [],
+            no: &mut [],
+        }
+    }
+}
+
+/// `idm_pass` for one value of `negative_gap`. With `MODEL` the model's cars (`ModelOut`) are
+/// computed beside the true ones from the same leaders, times to merge and yielding gate: the
+/// same operations in the same order as a pass of their own over a chunk with those levels and
+/// desired speeds (c = 1 multiplies the time to merge by 1, which is exact), so the same bits.
 #[inline(always)]
-fn idm_pass_with<const IDM: bool>(
+fn idm_pass_with<const IDM: bool, const MODEL: bool>(
     Cars {
         s,
         v,
@@ -301,6 +328,7 @@ fn idm_pass_with<const IDM: bool>(
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
+    model: &mut ModelOut<'_>,
 ) {
     let n = s.len();
     // An ego at rest on the ramp (ttm_b = +inf) is ignored by every car (spec 5.3 step 3), and
@@ -313,6 +341,12 @@ fn idm_pass_with<const IDM: bool>(
                 idm_out[k] = a_idm;
             }
             out[k] = a_idm;
+            if MODEL {
+                let a_model =
+                    idm_acceleration(v[k], lead_v, gap, model.desired_speed, negative_gap);
+                model.yes[k] = a_model;
+                model.no[k] = a_model;
+            }
         });
         return;
     }
@@ -321,8 +355,11 @@ fn idm_pass_with<const IDM: bool>(
     // yielding lanes, the free-road term and the IDM to the leader. Every slot writes its
     // entry and only a yielding one moves the count on, so the list is built without a
     // branch (a branch on `yields.any()` would mispredict about one slot in five). The list
-    // is left uninitialised: zeroing its 1.8 kB cost more than the second pass saved.
+    // is left uninitialised: zeroing its 1.8 kB cost more than the second pass saved. The
+    // model's entries (its yielding lanes, free-road term and IDM) have a list of their own,
+    // which the pass without a model never touches.
     let mut pending = [const { MaybeUninit::<(usize, F, F, F)>::uninit() }; MAX_CARS];
+    let mut pending_model = [const { MaybeUninit::<(F, F, F)>::uninit() }; MAX_CARS];
     let mut n_pending = 0;
     each_slot!(n, |k| {
         let (lead_v, gap) = leader(k);
@@ -334,23 +371,40 @@ fn idm_pass_with<const IDM: bool>(
         out[k] = a_idm;
         let ttm_a = (sp(MAIN_LANE_LENGTH) - s[k]) / v[k];
         let ignore = ttm_a.simd_lt(zero) | ttm_a.simd_lt(m.ttm_b) | m.ttm_b_inf;
-        let yields = ignore.select(zero, m.gate & m.ttm_b.simd_lt(cooperation[k] * ttm_a));
+        let mut yields = ignore.select(zero, m.gate & m.ttm_b.simd_lt(cooperation[k] * ttm_a));
         pending[n_pending].write((k, yields, r4, a_idm));
+        if MODEL {
+            let r4_model = free_road_term(v[k], model.desired_speed);
+            let a_model = idm_with_free_road(v[k], lead_v, gap, r4_model, negative_gap);
+            model.yes[k] = a_model;
+            model.no[k] = a_model;
+            let yields_model = ignore.select(zero, m.gate & m.ttm_b.simd_lt(ttm_a));
+            pending_model[n_pending].write((yields_model, r4_model, a_model));
+            yields |= yields_model;
+        }
         n_pending += yields.any() as usize;
     });
-    // SAFETY: every iteration writes a whole entry at `n_pending` before it may move the count
-    // on, so each of entries 0..n_pending was written (in the iteration that moved the count
-    // past it) and is an initialised `(usize, F, F, F)`, a type with no drop glue.
+    // SAFETY: every iteration writes a whole entry at `n_pending` (and with `MODEL` one in
+    // `pending_model`) before it may move the count on, so each of entries 0..n_pending was
+    // written (in the iteration that moved the count past it) and is an initialised tuple of
+    // types with no drop glue.
     let pending = unsafe {
         &*(&pending[..n_pending] as *const [MaybeUninit<_>] as *const [(usize, F, F, F)])
     };
     // The merging vehicle's headway is measured from the merge point (spec 5.3 step 5).
     let g_base = sp(MAIN_LANE_LENGTH) + (m.ego.s - sp(CIDM_MERGE_LANE_LENGTH));
-    for &(k, yields, r4, a_idm) in pending {
+    for (i, &(k, yields, r4, a_idm)) in pending.iter().enumerate() {
         let g_m = g_base - s[k] - sp(CAR_LENGTH);
         let a_merge = idm_with_free_road(v[k], m.ego.v, g_m, r4, negative_gap);
         let take = yields & a_merge.simd_lt(a_idm);
         out[k] = take.select(a_merge, a_idm);
+        if MODEL {
+            // SAFETY: as above, entry i < n_pending of `pending_model` was written.
+            let (yields, r4, a_idm) = unsafe { pending_model[i].assume_init() };
+            let a_merge = idm_with_free_road(v[k], m.ego.v, g_m, r4, negative_gap);
+            let take = yields & a_merge.simd_lt(a_idm);
+            model.yes[k] = take.select(a_merge, a_idm);
+        }
     }
 }
 
@@ -424,13 +478,14 @@ pub fn cidm_accelerations_road_order<const IDM: bool>(
     }
     // The IDM in a pass of its own: straight-line arithmetic with few live values, so its
     // divisions overlap across slots without the leader search's registers spilling.
-    idm_pass::<IDM>(
+    idm_pass::<IDM, false>(
         cars,
         |k| (lead_v[k], gap[k]),
         &merging,
         negative_gap,
         out,
         idm_out,
+        &mut ModelOut::none(),
     );
     let has_cars = s[0].simd_lt(inf);
     ((has_cars & falls.simd_ne(one)) | ties).to_bitmask()
@@ -457,6 +512,43 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
     negative_gap: NegativeGap,
     out: &mut [F],
     idm_out: &mut [F],
+) {
+    tie_free_kernel::<IDM, EGO, false>(
+        ego,
+        cars,
+        negative_gap,
+        out,
+        idm_out,
+        &mut ModelOut::none(),
+    );
+}
+
+/// `cidm_accelerations_road_order_tie_free` (with the ego) that also computes the belief
+/// updater's model of the same scenes (`ModelOut`: every car at level 1 with one desired
+/// speed) from the same leader search, the same times to merge and the same gate: the model's
+/// accelerations are the tie-free kernel's on a chunk holding those levels and speeds, bit for
+/// bit, and the true ones are unchanged. The updater computed them in a second pass over a
+/// copy of the chunk, whose leader search was a third of that pass.
+#[inline]
+pub fn cidm_accelerations_road_order_tie_free_and_model(
+    ego: EgoX4,
+    cars: Cars<'_, F>,
+    negative_gap: NegativeGap,
+    out: &mut [F],
+    model: &mut ModelOut<'_>,
+) {
+    tie_free_kernel::<false, true, true>(ego, cars, negative_gap, out, &mut [], model);
+}
+
+/// The tie-free kernel, with the model's cars beside the true ones with `MODEL`.
+#[inline(always)]
+fn tie_free_kernel<const IDM: bool, const EGO: bool, const MODEL: bool>(
+    ego: EgoX4,
+    cars: Cars<'_, F>,
+    negative_gap: NegativeGap,
+    out: &mut [F],
+    idm_out: &mut [F],
+    model: &mut ModelOut<'_>,
 ) {
     let Cars { s, v, .. } = cars;
     let n = s.len();
@@ -500,22 +592,24 @@ pub fn cidm_accelerations_road_order_tie_free<const IDM: bool, const EGO: bool>(
     };
     // One pass per case, each with its leader a constant closure.
     if sees_ego {
-        idm_pass::<IDM>(
+        idm_pass::<IDM, MODEL>(
             cars,
             |k| leader(k, true),
             &merging,
             negative_gap,
             out,
             idm_out,
+            model,
         );
     } else {
-        idm_pass::<IDM>(
+        idm_pass::<IDM, MODEL>(
             cars,
             |k| leader(k, false),
             &merging,
             negative_gap,
             out,
             idm_out,
+            model,
         );
     }
 }

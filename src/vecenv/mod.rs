@@ -5,7 +5,7 @@
 //! `step` writes into a caller-owned `StepBatch` and allocates nothing.
 
 use crate::belief::Belief;
-use crate::engine::batch::{Chunk, LaneOutcomes};
+use crate::engine::batch::{BeliefModel, Chunk, LaneOutcomes};
 use crate::engine::simd::{F, LANES};
 use crate::model::config::{ConfigError, ScenarioConfig, MAX_CARS};
 use crate::model::observation::OBS_DIM;
@@ -1010,22 +1010,23 @@ impl VecEnv {
                 // time in one SIMD chunk, whichever chunks they come from.
                 let mut fresh = FreshEpisodes::new();
                 let mut acc = [F::ZERO; MAX_CARS];
-                let mut model = Chunk::default();
+                // The belief updater's scratch (a task's, reused by each of its chunks).
+                let mut model = belief.then(BeliefModel::default);
                 for u in 0..units.len() {
                     let base = u * LANES;
                     let m = LANES.min(v.len() - base);
                     let bc = &mut units[u];
                     let actions = &v.actions[base..base + m];
-                    // The pre-step copy becomes the belief updater's model (copied straight
-                    // into the scratch: moved out of an `Option`, it was copied twice).
-                    if belief {
-                        model = bc.chunk;
-                    }
-                    let outcomes = bc
-                        .chunk
-                        .step_lanes_unchecked(actions, &cfg, n_max, &mut acc);
+                    let outcomes = match &mut model {
+                        Some(model) => bc
+                            .chunk
+                            .step_lanes_observed(actions, &cfg, n_max, &mut acc, model),
+                        None => bc
+                            .chunk
+                            .step_lanes_unchecked(actions, &cfg, n_max, &mut acc),
+                    };
                     let obs = &mut v.obs[base * OBS_DIM..(base + m) * OBS_DIM];
-                    if let Some(bcfg) = &cfg.belief {
+                    if let (Some(bcfg), Some(model)) = (&cfg.belief, &mut model) {
                         let (raw, roles) = bc.chunk.observe_raw_with_roles(oc, n_max, obs);
                         // The updater compares the scenes without cooperation levels: the
                         // observation's own features unless it shows the levels.
@@ -1036,7 +1037,7 @@ impl VecEnv {
                         };
                         let n_cars = model.lane_cars();
                         // Batched belief update: the common prediction runs in SIMD for 4 envs.
-                        let evidence = model.belief_evidence(m, &bc.chunk, &y, &cfg, n_max);
+                        let evidence = model.evidence(&bc.chunk, &y);
                         for (l, row) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
                             let book = &mut bc.books[l];
                             if let (false, Some(b)) = (book.done, &mut book.belief) {
