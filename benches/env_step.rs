@@ -1,7 +1,9 @@
 //! Criterion benchmarks of the simulator: the batch env step (n_envs 1, 64, 1024, 8192; 1 and 2
-//! threads; same-step autoreset with burn-in), the C-IDM kernel scalar versus SIMD on the same
-//! data (the literal O(n²) search on both sides, and the engines' own searches: the scalar
-//! sorted one against the batch engine's road-order one, checked and tie-free), observation
+//! threads; same-step autoreset with burn-in; and 1024 envs with the belief filter), the C-IDM
+//! kernel scalar versus SIMD on the same data (the literal O(n²) search on both sides, and the
+//! engines' own searches: the scalar sorted one against the batch engine's road-order one,
+//! checked and tie-free, and the tie-free one with the belief updater's model beside it against
+//! the two passes it replaces), observation
 //! writing scalar versus SIMD, and one scalar scenario step.
 //! Throughput is in env steps (or vehicle updates for the kernel), so reports read as rates.
 
@@ -9,7 +11,7 @@ use coopmerge::engine::batch::Chunk;
 use coopmerge::engine::simd::{self, EgoX4, F, LANES};
 use coopmerge::model::cidm::Cars;
 use coopmerge::model::cidm::{cidm_accelerations, cidm_accelerations_sorted, EgoView};
-use coopmerge::model::config::{ScenarioConfig, MAX_CARS};
+use coopmerge::model::config::{BeliefConfig, ScenarioConfig, MAX_CARS};
 use coopmerge::model::scenario::Scenario;
 use coopmerge::par::Par;
 use coopmerge::rng::{stream, Domain};
@@ -53,6 +55,34 @@ fn batch_step(c: &mut Criterion) {
                 })
             });
         }
+    }
+    // With the belief filter (the paper's binary filter, probability encoding): the updater's
+    // model runs beside every chunk step (`Chunk::step_observed`).
+    for &threads in &[1usize, 2] {
+        let n = 1024;
+        let cfg = ScenarioConfig {
+            belief: Some(BeliefConfig::default()),
+            ..ScenarioConfig::default()
+        };
+        let mut env = VecEnv::new(
+            cfg,
+            n,
+            Engine::Batch,
+            Autoreset::SameStep,
+            Par::threads(threads),
+        )
+        .unwrap();
+        let mut out = StepBatch::new(n);
+        env.reset(0, &mut out).unwrap();
+        let table = action_table(n);
+        let mut k = 0;
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_function(BenchmarkId::new(format!("belief_{threads}t"), n), |b| {
+            b.iter(|| {
+                env.step(&table[k % 64], &mut out).unwrap();
+                k += 1;
+            })
+        });
     }
     g.finish();
 }
@@ -229,6 +259,65 @@ fn cidm_kernel(c: &mut Criterion) {
                 &mut idm[..n_max],
             );
             black_box(&out);
+        })
+    });
+    // The belief updater's model beside the true cars from one leader search, against what it
+    // replaces: the tie-free kernel on the true cars, then on the model's (levels 1, 5 m/s).
+    let (ones, fives) = ([F::splat(1.0); MAX_CARS], [F::splat(5.0); MAX_CARS]);
+    let ego_of = |ch: &Chunk| EgoX4 {
+        s: ch.ego_s,
+        v: ch.ego_v,
+        main: ch.ego_main,
+    };
+    g.bench_function("simd_f64x4_road_order_tie_free_true_then_model", |b| {
+        let (mut out, mut yes, mut no) = (
+            [F::ZERO; MAX_CARS],
+            [F::ZERO; MAX_CARS],
+            [F::ZERO; MAX_CARS],
+        );
+        b.iter(|| {
+            let ch = black_box(&chunk);
+            let (s, v) = (&ch.car_s()[..n_max], &ch.car_v()[..n_max]);
+            let (c, d) = (&ch.cooperation()[..n_max], &ch.desired_speed()[..n_max]);
+            simd::cidm_accelerations_road_order_tie_free::<false, true>(
+                ego_of(ch),
+                Cars::new(s, v, c, d),
+                Default::default(),
+                &mut out[..n_max],
+                &mut [],
+            );
+            simd::cidm_accelerations_road_order_tie_free::<true, true>(
+                ego_of(ch),
+                Cars::new(s, v, &ones[..n_max], &fives[..n_max]),
+                Default::default(),
+                &mut yes[..n_max],
+                &mut no[..n_max],
+            );
+            black_box((&out, &yes, &no));
+        })
+    });
+    g.bench_function("simd_f64x4_road_order_tie_free_and_model", |b| {
+        let (mut out, mut yes, mut no) = (
+            [F::ZERO; MAX_CARS],
+            [F::ZERO; MAX_CARS],
+            [F::ZERO; MAX_CARS],
+        );
+        b.iter(|| {
+            let ch = black_box(&chunk);
+            let (s, v) = (&ch.car_s()[..n_max], &ch.car_v()[..n_max]);
+            let (c, d) = (&ch.cooperation()[..n_max], &ch.desired_speed()[..n_max]);
+            simd::cidm_accelerations_road_order_tie_free_and_model(
+                ego_of(ch),
+                Cars::new(s, v, c, d),
+                Default::default(),
+                &mut out[..n_max],
+                &mut simd::ModelOut {
+                    desired_speed: F::splat(5.0),
+                    yes: &mut yes[..n_max],
+                    no: &mut no[..n_max],
+                },
+            );
+            black_box((&out, &yes, &no));
         })
     });
     g.finish();
