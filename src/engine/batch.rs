@@ -840,18 +840,20 @@ impl BeliefModel {
             e.differs = [false; MAX_CARS];
         }
         let lanes = (1u32 << m) - 1;
+        let bits = |x: F| wide::bytemuck::cast::<F, wide::i64x4>(x);
+        // The times to the merge point by slot, put in car-id order below.
+        let mut ttm = [F::ZERO; MAX_CARS];
         for k in 0..n {
             // Slot k holds a different car in each lane: the evidence is indexed by car id.
-            let id = pre.car_id[k].to_array();
+            // A present car's id is an integer below 16, which 2⁵² + id holds in the low bits
+            // of its mantissa: four ids in one addition, where each `as u8` conversion of an
+            // f64 was a conversion, two clamps and a NaN test (absent slots give 0, unread).
+            let id = bits(pre.car_id[k] + F::splat(4503599627370496.0)).to_array();
             self.ids[k] = id.map(|i| i as u8);
             // The four lanes' times to the merge point in one division (an empty slot's
             // quotient is never read).
-            let ttm = ((F::splat(MAIN_LANE_LENGTH) - pre.car_s[k]) / pre.car_v[k]).to_array();
-            for l in (0..m).filter(|&l| k < self.n_cars[l]) {
-                self.evidence[l].ttm_a[usize::from(self.ids[k][l])] = ttm[l];
-            }
+            ttm[k] = (F::splat(MAIN_LANE_LENGTH) - pre.car_s[k]) / pre.car_v[k];
             // The lanes where the two accelerations differ in their bits, in one comparison.
-            let bits = |x: F| wide::bytemuck::cast::<F, wide::i64x4>(x);
             let same = bits(self.a_no[k]).simd_eq(bits(self.a_yes[k])).to_bitmask();
             let present = pre.car_s[k].simd_lt(F::splat(f64::INFINITY)).to_bitmask();
             let differs = (!same & present & lanes) as u8;
@@ -860,6 +862,12 @@ impl BeliefModel {
                 let (mut s_k, mut v_k, mut a_k) = ([pre.car_s[k]], [pre.car_v[k]], [F::ZERO]);
                 simd::propagate_cars(&mut s_k, &mut v_k, &mut a_k, &[self.a_no[k]]);
                 (self.s_alt[k], self.v_alt[k]) = (s_k[0], v_k[0]);
+            }
+        }
+        // Each lane's cars fill its first slots: a loop per lane, without a test per slot.
+        for (l, e) in self.evidence.iter_mut().enumerate().take(m) {
+            for k in 0..self.n_cars[l].min(n) {
+                e.ttm_a[usize::from(self.ids[k][l])] = ttm[k].as_array()[l];
             }
         }
         // The common prediction: every car under its c = 1 acceleration.
