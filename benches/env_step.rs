@@ -35,56 +35,48 @@ fn batch_step(c: &mut Criterion) {
         .sample_size(20);
     for &n in &[1usize, 64, 1024, 8192] {
         for &threads in &[1usize, 2] {
-            let mut env = VecEnv::new(
-                ScenarioConfig::default(),
-                n,
-                Engine::Batch,
-                Autoreset::SameStep,
-                Par::threads(threads),
-            )
-            .unwrap();
-            let mut out = StepBatch::new(n);
-            env.reset(0, &mut out).unwrap();
-            let table = action_table(n);
-            let mut k = 0;
-            g.throughput(Throughput::Elements(n as u64));
-            g.bench_function(BenchmarkId::new(format!("{threads}t"), n), |b| {
-                b.iter(|| {
-                    env.step(&table[k % 64], &mut out).unwrap();
-                    k += 1;
-                })
-            });
+            bench_env_step(&mut g, "", ScenarioConfig::default(), n, threads);
         }
     }
     // With the belief filter (the paper's binary filter, probability encoding): the updater's
     // model runs beside every chunk step (`Chunk::step_observed`).
+    let belief = ScenarioConfig {
+        belief: Some(BeliefConfig::default()),
+        ..ScenarioConfig::default()
+    };
     for &threads in &[1usize, 2] {
-        let n = 1024;
-        let cfg = ScenarioConfig {
-            belief: Some(BeliefConfig::default()),
-            ..ScenarioConfig::default()
-        };
-        let mut env = VecEnv::new(
-            cfg,
-            n,
-            Engine::Batch,
-            Autoreset::SameStep,
-            Par::threads(threads),
-        )
-        .unwrap();
-        let mut out = StepBatch::new(n);
-        env.reset(0, &mut out).unwrap();
-        let table = action_table(n);
-        let mut k = 0;
-        g.throughput(Throughput::Elements(n as u64));
-        g.bench_function(BenchmarkId::new(format!("belief_{threads}t"), n), |b| {
-            b.iter(|| {
-                env.step(&table[k % 64], &mut out).unwrap();
-                k += 1;
-            })
-        });
+        bench_env_step(&mut g, "belief_", belief.clone(), 1024, threads);
     }
     g.finish();
+}
+
+/// `{prefix}{threads}t/{n}`: the batch env's step of `n` envs of `cfg` on `threads` threads.
+fn bench_env_step(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    prefix: &str,
+    cfg: ScenarioConfig,
+    n: usize,
+    threads: usize,
+) {
+    let mut env = VecEnv::new(
+        cfg,
+        n,
+        Engine::Batch,
+        Autoreset::SameStep,
+        Par::threads(threads),
+    )
+    .unwrap();
+    let mut out = StepBatch::new(n);
+    env.reset(0, &mut out).unwrap();
+    let table = action_table(n);
+    let mut k = 0;
+    g.throughput(Throughput::Elements(n as u64));
+    g.bench_function(BenchmarkId::new(format!("{prefix}{threads}t"), n), |b| {
+        b.iter(|| {
+            env.step(&table[k % 64], &mut out).unwrap();
+            k += 1;
+        })
+    });
 }
 
 fn scalar_step(c: &mut Criterion) {
@@ -269,13 +261,11 @@ fn cidm_kernel(c: &mut Criterion) {
         v: ch.ego_v,
         main: ch.ego_main,
     };
+    // [true cars, the model's C-IDM, the model's IDM]
+    let mut outputs = [[F::ZERO; MAX_CARS]; 3];
     g.bench_function("simd_f64x4_road_order_tie_free_true_then_model", |b| {
-        let (mut out, mut yes, mut no) = (
-            [F::ZERO; MAX_CARS],
-            [F::ZERO; MAX_CARS],
-            [F::ZERO; MAX_CARS],
-        );
         b.iter(|| {
+            let [out, yes, no] = &mut outputs;
             let ch = black_box(&chunk);
             let (s, v) = (&ch.car_s()[..n_max], &ch.car_v()[..n_max]);
             let (c, d) = (&ch.cooperation()[..n_max], &ch.desired_speed()[..n_max]);
@@ -293,16 +283,12 @@ fn cidm_kernel(c: &mut Criterion) {
                 &mut yes[..n_max],
                 &mut no[..n_max],
             );
-            black_box((&out, &yes, &no));
+            black_box(&outputs);
         })
     });
     g.bench_function("simd_f64x4_road_order_tie_free_and_model", |b| {
-        let (mut out, mut yes, mut no) = (
-            [F::ZERO; MAX_CARS],
-            [F::ZERO; MAX_CARS],
-            [F::ZERO; MAX_CARS],
-        );
         b.iter(|| {
+            let [out, yes, no] = &mut outputs;
             let ch = black_box(&chunk);
             let (s, v) = (&ch.car_s()[..n_max], &ch.car_v()[..n_max]);
             let (c, d) = (&ch.cooperation()[..n_max], &ch.desired_speed()[..n_max]);
@@ -317,7 +303,7 @@ fn cidm_kernel(c: &mut Criterion) {
                     no: &mut no[..n_max],
                 },
             );
-            black_box((&out, &yes, &no));
+            black_box(&outputs);
         })
     });
     g.finish();
