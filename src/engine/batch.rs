@@ -758,7 +758,7 @@ impl Chunk {
             copy.cooperation[k] = F::splat(1.0);
             copy.desired_speed[k] = F::splat(GUESSED_DESIRED_SPEED);
         }
-        copy.accelerations_with::<true, true>(cfg, n, &mut model.a_yes, &mut model.a_no);
+        (model.a_yes, model.a_no) = copy.accelerations_and_idm(cfg, n);
     }
 }
 

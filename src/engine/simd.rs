@@ -371,8 +371,10 @@ fn idm_pass_with<const IDM: bool, const MODEL: bool>(
         out[k] = a_idm;
         let ttm_a = (sp(MAIN_LANE_LENGTH) - s[k]) / v[k];
         let ignore = ttm_a.simd_lt(zero) | ttm_a.simd_lt(m.ttm_b) | m.ttm_b_inf;
-        let mut yields = ignore.select(zero, m.gate & m.ttm_b.simd_lt(cooperation[k] * ttm_a));
+        let yields = ignore.select(zero, m.gate & m.ttm_b.simd_lt(cooperation[k] * ttm_a));
         pending[n_pending].write((k, yields, r4, a_idm));
+        // The slot needs the second pass where the true cars or the model's yield.
+        let mut second_pass = yields;
         if MODEL {
             let r4_model = free_road_term(v[k], model.desired_speed);
             let a_model = idm_with_free_road(v[k], lead_v, gap, r4_model, negative_gap);
@@ -380,9 +382,9 @@ fn idm_pass_with<const IDM: bool, const MODEL: bool>(
             model.no[k] = a_model;
             let yields_model = ignore.select(zero, m.gate & m.ttm_b.simd_lt(ttm_a));
             pending_model[n_pending].write((yields_model, r4_model, a_model));
-            yields |= yields_model;
+            second_pass |= yields_model;
         }
-        n_pending += yields.any() as usize;
+        n_pending += second_pass.any() as usize;
     });
     // SAFETY: every iteration writes a whole entry at `n_pending` (and with `MODEL` one in
     // `pending_model`) before it may move the count on, so each of entries 0..n_pending was
